@@ -1,0 +1,1 @@
+"""Orchestration: stage registry and DAG, config loading and overrides, runner, CLI."""

@@ -1,0 +1,34 @@
+"""The root config: one section per stage (design.md §3)."""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .align import AlignConfig
+from .base import Section
+from .captions import CaptionsConfig
+from .decode import DecodeConfig
+from .finetune import FinetuneConfig
+from .ingest import IngestConfig
+from .lm_prior import LmPriorConfig
+from .project import ProjectConfig
+from .score import ScoreConfig
+from .simulate import SimulateConfig
+from .teacher import TeacherConfig
+from .vlm import VlmConfig
+
+
+class PipelineConfig(Section):
+    profile: Literal["demo", "paper", "test"] = "demo"
+    vlm: VlmConfig = Field(default_factory=VlmConfig)
+    simulate: SimulateConfig = Field(default_factory=SimulateConfig)
+    ingest: IngestConfig = Field(default_factory=IngestConfig)
+    project: ProjectConfig = Field(default_factory=ProjectConfig)
+    captions: CaptionsConfig = Field(default_factory=CaptionsConfig)
+    teacher: TeacherConfig = Field(default_factory=TeacherConfig)
+    align: AlignConfig = Field(default_factory=AlignConfig)
+    lm_prior: LmPriorConfig = Field(default_factory=LmPriorConfig)
+    finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
+    decode: DecodeConfig = Field(default_factory=DecodeConfig)
+    score: ScoreConfig = Field(default_factory=ScoreConfig)

@@ -1,0 +1,1 @@
+"""Small utilities shared by stages (progress reporting, seeding)."""

@@ -70,3 +70,56 @@ STAGES: tuple[StageSpec, ...] = (
               extra_sections=("vlm",)),
     StageSpec("score", "stages.score", _score_inputs),
 )
+
+
+# -- stage tables ------------------------------------------------------------------------------
+# The runner works on a StageTable, not on STAGES directly, so tests and benchmarks can run the
+# real runner over fixture stages (`PIPELINE_STAGES=module:attr` in a subprocess).
+
+def camel(stage: str) -> str:
+    """'lm_prior' -> 'LmPrior'."""
+    return "".join(part.capitalize() for part in stage.split("_"))
+
+
+def default_outputs_model(stage: str) -> type:
+    """The `outputs` model of a stage, by convention `schemas.<stage>.<CamelStage>Outputs`."""
+    from importlib import import_module
+
+    return getattr(import_module(f"schemas.{stage}"), f"{camel(stage)}Outputs")
+
+
+@dataclass(frozen=True)
+class StageTable:
+    stages: tuple[StageSpec, ...]
+    config_model: type = PipelineConfig
+    outputs_model: Callable[[str], type] = default_outputs_model
+    profile: str | None = None  # default YAML profile; None: pipeline/profiles/demo.yaml
+
+    def spec(self, name: str) -> StageSpec:
+        for s in self.stages:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.stages)
+
+
+DEFAULT_TABLE = StageTable(STAGES)
+
+
+def load_table(ref: str | None = None) -> StageTable:
+    """The stage table named by `ref` or $PIPELINE_STAGES ('module:attr'), else the default.
+
+    `attr` may be a StageTable or a tuple of StageSpec (then the default config model).
+    """
+    import os
+    from importlib import import_module
+
+    ref = ref or os.environ.get("PIPELINE_STAGES")
+    if not ref:
+        return DEFAULT_TABLE
+    module, _, attr = ref.partition(":")
+    obj = getattr(import_module(module), attr or "TABLE")
+    return obj if isinstance(obj, StageTable) else StageTable(tuple(obj))

@@ -1,0 +1,319 @@
+# Generated from pipeline/registry.py by `pipeline dag --dvc --write`; do not edit.
+stages:
+  simulate:
+    cmd: pipeline run --only simulate -c params.yaml
+    params:
+    - params.yaml:
+      - simulate
+    deps:
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/simulate.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/camera.py
+    - stages/kradar/errors.py
+    - stages/kradar/geometry.py
+    - stages/kradar/labels.py
+    - stages/kradar/matfile.py
+    - stages/kradar/reader.py
+    - stages/kradar/scene.py
+    - stages/kradar/simulator.py
+    - stages/simulate.py
+    outs:
+    - .pipeline/refs/simulate.json:
+        cache: false
+        persist: true
+  ingest:
+    cmd: pipeline run --only ingest -c params.yaml
+    params:
+    - params.yaml:
+      - ingest
+    deps:
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/ingest.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/ingest.py
+    - stages/kradar/__init__.py
+    - stages/kradar/errors.py
+    - stages/kradar/geometry.py
+    - stages/kradar/labels.py
+    - stages/kradar/matfile.py
+    - stages/kradar/reader.py
+    - .pipeline/refs/simulate.json
+    outs:
+    - .pipeline/refs/ingest.json:
+        cache: false
+        persist: true
+  project:
+    cmd: pipeline run --only project -c params.yaml
+    params:
+    - params.yaml:
+      - project
+    deps:
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/ingest.py
+    - schemas/project.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/ingest.py
+    - stages/kradar/__init__.py
+    - stages/kradar/errors.py
+    - stages/kradar/geometry.py
+    - stages/kradar/labels.py
+    - stages/kradar/matfile.py
+    - stages/kradar/projection.py
+    - stages/kradar/reader.py
+    - stages/kradar/zarr_io.py
+    - stages/project.py
+    - .pipeline/refs/ingest.json
+    outs:
+    - .pipeline/refs/project.json:
+        cache: false
+        persist: true
+  captions:
+    cmd: pipeline run --only captions -c params.yaml
+    params:
+    - params.yaml:
+      - captions
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/captions.py
+    - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/jsonl.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
+    - stages/captions.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - .pipeline/refs/ingest.json
+    outs:
+    - .pipeline/refs/captions.json:
+        cache: false
+        persist: true
+  lm_prior:
+    cmd: pipeline run --only lm_prior -c params.yaml
+    params:
+    - params.yaml:
+      - lm_prior
+      - vlm
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/lm_prior.py
+    - schemas/vlm.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/lm_prior.py
+    - stages/vlm/__init__.py
+    - stages/vlm/configs.py
+    - stages/vlm/data.py
+    - stages/vlm/prompts.py
+    - stages/vlm/tokenizer.py
+    - .pipeline/refs/captions.json
+    outs:
+    - .pipeline/refs/lm_prior.json:
+        cache: false
+        persist: true
+  teacher:
+    cmd: pipeline run --only teacher -c params.yaml
+    params:
+    - params.yaml:
+      - teacher
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/teacher.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/teacher.py
+    - stages/training/__init__.py
+    - stages/training/frames.py
+    - .pipeline/refs/ingest.json
+    outs:
+    - .pipeline/refs/teacher.json:
+        cache: false
+        persist: true
+  align:
+    cmd: pipeline run --only align -c params.yaml
+    params:
+    - params.yaml:
+      - align
+      - vlm
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/align.py
+    - schemas/base.py
+    - schemas/vlm.py
+    - stages/__init__.py
+    - stages/align.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/nn/__init__.py
+    - stages/nn/align_head.py
+    - stages/nn/pooling.py
+    - stages/nn/projector.py
+    - stages/nn/radar_encoder.py
+    - stages/nn/resnet.py
+    - stages/training/__init__.py
+    - stages/training/checkpoint.py
+    - stages/training/data.py
+    - stages/training/ddp.py
+    - stages/training/frames.py
+    - stages/training/seed.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/project.json
+    - .pipeline/refs/teacher.json
+    - .pipeline/refs/lm_prior.json
+    outs:
+    - .pipeline/refs/align.json:
+        cache: false
+        persist: true
+  finetune:
+    cmd: pipeline run --only finetune -c params.yaml
+    params:
+    - params.yaml:
+      - finetune
+      - vlm
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/finetune.py
+    - schemas/vlm.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/finetune.py
+    - stages/nn/__init__.py
+    - stages/nn/align_head.py
+    - stages/nn/camera_encoder.py
+    - stages/nn/pooling.py
+    - stages/nn/projector.py
+    - stages/nn/radar_encoder.py
+    - stages/nn/resnet.py
+    - stages/training/__init__.py
+    - stages/training/checkpoint.py
+    - stages/training/data.py
+    - stages/training/ddp.py
+    - stages/training/seed.py
+    - stages/vlm/__init__.py
+    - stages/vlm/captioner.py
+    - stages/vlm/checkpoint.py
+    - stages/vlm/data.py
+    - stages/vlm/generate.py
+    - stages/vlm/loading.py
+    - stages/vlm/lora.py
+    - stages/vlm/prompts.py
+    - stages/vlm/tokenizer.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/project.json
+    - .pipeline/refs/captions.json
+    - .pipeline/refs/align.json
+    - .pipeline/refs/lm_prior.json
+    outs:
+    - .pipeline/refs/finetune.json:
+        cache: false
+        persist: true
+  decode:
+    cmd: pipeline run --only decode -c params.yaml
+    params:
+    - params.yaml:
+      - decode
+      - vlm
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/decode.py
+    - schemas/finetune.py
+    - schemas/vlm.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/progress.py
+    - stages/decode.py
+    - stages/finetune.py
+    - stages/nn/__init__.py
+    - stages/nn/align_head.py
+    - stages/nn/camera_encoder.py
+    - stages/nn/pooling.py
+    - stages/nn/projector.py
+    - stages/nn/radar_encoder.py
+    - stages/nn/resnet.py
+    - stages/training/__init__.py
+    - stages/training/checkpoint.py
+    - stages/training/data.py
+    - stages/training/ddp.py
+    - stages/training/seed.py
+    - stages/vlm/__init__.py
+    - stages/vlm/captioner.py
+    - stages/vlm/checkpoint.py
+    - stages/vlm/data.py
+    - stages/vlm/generate.py
+    - stages/vlm/loading.py
+    - stages/vlm/lora.py
+    - stages/vlm/prompts.py
+    - stages/vlm/tokenizer.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/project.json
+    - .pipeline/refs/captions.json
+    - .pipeline/refs/align.json
+    - .pipeline/refs/finetune.json
+    - .pipeline/refs/lm_prior.json
+    outs:
+    - .pipeline/refs/decode.json:
+        cache: false
+        persist: true
+  score:
+    cmd: pipeline run --only score -c params.yaml
+    params:
+    - params.yaml:
+      - score
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/score.py
+    - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/figures.py
+    - stages/captioning/heatmap.py
+    - stages/captioning/jsonl.py
+    - stages/captioning/metrics.py
+    - stages/captioning/numbers.py
+    - stages/captioning/parse.py
+    - stages/captioning/report.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
+    - stages/score.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/project.json
+    - .pipeline/refs/captions.json
+    - .pipeline/refs/decode.json
+    outs:
+    - .pipeline/refs/score.json:
+        cache: false
+        persist: true

@@ -1,0 +1,4 @@
+"""`python -m pipeline` == the `pipeline` console script."""
+from .cli import main
+
+main()

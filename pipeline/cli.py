@@ -1,0 +1,303 @@
+"""The `pipeline` command line (design.md §3). Thin: parse options, call the runner/store,
+print. Imports nothing heavy: a no-op `pipeline run` loads typer, pydantic, yaml and our small
+modules only."""
+from __future__ import annotations
+
+import functools
+import json
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from .errors import PipelineError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Run the staged radar-VLM pipeline over a content-addressed artifact "
+                       "store: only what a config or code change touches is recomputed.")
+
+ConfigOpt = Annotated[Optional[Path], typer.Option(
+    "-c", "--config", help="YAML config file (default: the embedded demo profile).")]
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "-s", "--set", help="Override one key, value parsed as YAML: -s captions.top_k=3 "
+                        "(repeatable).")]
+StoreOpt = Annotated[Optional[Path], typer.Option(
+    "--store", help="Store root (default: $PIPELINE_STORE, else ./.pipeline).")]
+RemoteOpt = Annotated[Optional[str], typer.Option(
+    "--remote", help="Remote store URL: a directory, file://..., s3://bucket/prefix "
+                     "(default: $PIPELINE_REMOTE, else `remote:` in the config).")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+
+
+def _errors(fn):  # noqa: ANN001, ANN202
+    """Print user-facing errors without a traceback and exit 1."""
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from artifacts.manifest import StoreError
+
+        try:
+            return fn(*args, **kwargs)
+        except (PipelineError, StoreError) as e:
+            print(str(e), file=sys.stderr)
+            raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            raise typer.Exit(130) from None
+    return wrapper
+
+
+def _store(store: Path | None):  # noqa: ANN202
+    from artifacts.store import DEFAULT_ROOT, Store
+
+    return Store(store or os.environ.get("PIPELINE_STORE") or DEFAULT_ROOT)
+
+
+def _load(config: Path | None, sets: list[str] | None, store: Path | None):  # noqa: ANN202
+    """(stage table, loaded config, store, plans) for the commands that need keys."""
+    from artifacts.codehash import CodeHasher
+
+    from .config import load_config
+    from .plan import plan
+    from .registry import load_table
+
+    table = load_table()
+    loaded = load_config(config, sets or [], model=table.config_model, default=table.profile)
+    st = _store(store)
+    plans = plan(loaded.config, table, CodeHasher(st.code_cache))
+    return table, loaded, st, plans
+
+
+def _remote(url: str | None, loaded: Any = None):  # noqa: ANN202
+    url = url or os.environ.get("PIPELINE_REMOTE") or (loaded.remote if loaded else None)
+    if not url:
+        return None
+    from artifacts.remote import Remote
+
+    return Remote(url)
+
+
+@app.command()
+@_errors
+def run(
+    until: Annotated[Optional[str], typer.Option(help="Run this stage and everything it needs.")] = None,
+    only: Annotated[Optional[str], typer.Option(help="Run only this stage (its inputs must exist).")] = None,
+    from_: Annotated[Optional[str], typer.Option("--from", help="Run this stage and everything downstream.")] = None,
+    config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,
+    force: Annotated[bool, typer.Option(help="Recompute the selected stages even if cached.")] = False,
+    json_: JsonOpt = False, remote: RemoteOpt = None,
+    debug: Annotated[bool, typer.Option(help="Print full tracebacks of failing stages.")] = False,
+) -> None:
+    """Bring stages up to date: each is cached, restored from the remote, or ran."""
+    from .plan import enabled_stages, select
+    from .runner import Runner
+
+    table, loaded, st, plans = _load(config, set_, store)
+    graph = enabled_stages(loaded.config, table)
+    to_run, needed = select(graph, until=until, only=only, from_=from_)
+    runner = Runner(st, loaded.config, table, plans, remote=_remote(remote, loaded),
+                    force=force, debug=debug)
+    try:
+        runner.run(to_run, needed)
+    finally:
+        if json_:
+            print(json.dumps({"stages": [r.as_json() for r in runner.results]}))
+
+
+@app.command()
+@_errors
+def status(config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,
+           json_: JsonOpt = False,
+           explain: Annotated[bool, typer.Option(help="Say why each stale stage is stale.")] = False,
+           ) -> None:
+    """Show whether each stage is fresh, stale or missing under the config (and why)."""
+    from .status import status as compute
+
+    _table, _loaded, st, plans = _load(config, set_, store)
+    report = compute(st, plans)
+    if json_:
+        print(json.dumps(report))
+        return
+    for s in report["stages"]:
+        print(f"{s['name']:<10} {s['state']:<8} {s['key'][:12]}")
+        if explain:
+            for c in s["causes"]:
+                print(f"    {c['kind']:<7} {c['detail']}")
+
+
+@app.command()
+@_errors
+def show(stage: Annotated[str, typer.Argument(help="Stage name.")],
+         config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,
+         json_: JsonOpt = False) -> None:
+    """Print the stage's current manifest (for the config; else its last committed one)."""
+    _table, _loaded, st, plans = _load(config, set_, store)
+    if stage not in plans:
+        raise PipelineError(f"unknown or disabled stage {stage!r} (stages: {', '.join(plans)})")
+    key = plans[stage].key
+    if not st.has(stage, key):
+        ref = st.read_ref(stage)
+        if not ref or not st.has(stage, ref["key"]):
+            raise PipelineError(f"stage {stage!r} has no artifact; run `pipeline run --until {stage}`")
+        print(f"note: {stage} is stale; showing its last artifact {ref['key'][:12]}",
+              file=sys.stderr)
+        key = ref["key"]
+    manifest = st.manifest(stage, key)
+    manifest["path"] = str(st.artifact_dir(stage, key))
+    if json_:
+        print(json.dumps(manifest))
+        return
+    size = sum(f["size"] for f in manifest.get("files", {}).values())
+    print(f"stage    {stage}\nkey      {key}\npath     {manifest['path']}\n"
+          f"created  {manifest.get('created')}\nfiles    {len(manifest.get('files', {}))} "
+          f"({size} bytes)\npartitions {len(manifest.get('partitions', {}))}\n"
+          f"outputs  {json.dumps(manifest.get('outputs'), indent=2)}")
+
+
+@app.command()
+@_errors
+def verify(store: StoreOpt = None, json_: JsonOpt = False) -> None:
+    """Re-hash every stored file; exit 1 naming each corrupt artifact and file."""
+    report = _store(store).verify()
+    if json_:
+        print(json.dumps(report))
+    else:
+        for p in report["problems"]:
+            print(f"corrupt: {p['artifact']}: {p['file']}: {p['problem']}", file=sys.stderr)
+        c = report["checked"]
+        print(f"{'ok' if report['ok'] else 'FAILED'}: {c['artifacts']} artifacts, "
+              f"{c['partitions']} partitions, {c['files']} files checked")
+    if not report["ok"]:
+        raise typer.Exit(1)
+
+
+def parse_duration(text: str) -> float:
+    """'30s', '15m', '12h', '7d', '2w' (or a bare number of seconds) -> seconds."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([smhdw]?)\s*", text)
+    if not m:
+        raise PipelineError(f"--older-than: cannot parse duration {text!r} (e.g. 7d, 12h, 30m)")
+    return float(m[1]) * {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400, "w": 604800}[m[2]]
+
+
+@app.command()
+@_errors
+def gc(older_than: Annotated[str, typer.Option(
+           help="Only remove unreferenced artifacts older than this (e.g. 7d, 12h, 0s).")] = "7d",
+       dry_run: Annotated[bool, typer.Option(help="List what would be removed.")] = False,
+       store: StoreOpt = None, json_: JsonOpt = False) -> None:
+    """Remove artifacts no ref reaches (past the cutoff) and debris of dead writers."""
+    removed = _store(store).gc(parse_duration(older_than), dry_run=dry_run)
+    if json_:
+        print(json.dumps({"dry_run": dry_run, "removed": removed}))
+        return
+    verb = "would remove" if dry_run else "removed"
+    for r in removed:
+        print(f"{verb} {r['kind']} {r['path']} ({r['reason']})")
+    print(f"{len(removed)} entries {verb}")
+
+
+@app.command()
+@_errors
+def push(remote: RemoteOpt = None, store: StoreOpt = None,
+         config: ConfigOpt = None, set_: SetOpt = None) -> None:
+    """Upload the current artifact of every stage (and its partitions), digest-verified."""
+    from .config import load_config
+    from .registry import load_table
+
+    table = load_table()
+    loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
+    rem = _remote(remote, loaded)
+    if rem is None:
+        raise PipelineError("no remote: pass --remote URL or set $PIPELINE_REMOTE")
+    st = _store(store)
+    refs = st.refs()
+    if not refs:
+        raise PipelineError(f"nothing to push: the store {st.root} has no committed stages")
+    for stage, ref in refs.items():
+        if not st.has(stage, ref["key"]):
+            print(f"  {stage:<10} skipped  {ref['key'][:12]} (not in the local store)")
+            continue
+        n = rem.push(st, stage, ref["key"])
+        what = "present" if n["skipped"] else f"pushed   ({n['files']} files)"
+        print(f"  {stage:<10} {ref['key'][:12]} {what}", file=sys.stderr)
+
+
+@app.command()
+@_errors
+def pull(remote: RemoteOpt = None, store: StoreOpt = None,
+         config: ConfigOpt = None, set_: SetOpt = None) -> None:
+    """Download every stage's artifact for the config from the remote, digest-verified."""
+    _table, loaded, st, plans = _load(config, set_, store)
+    rem = _remote(remote, loaded)
+    if rem is None:
+        raise PipelineError("no remote: pass --remote URL or set $PIPELINE_REMOTE")
+    for name, p in plans.items():
+        if st.has(name, p.key):
+            state = "present"
+        elif rem.has(name, p.key):
+            rem.pull(st, name, p.key)
+            state = "pulled"
+        else:
+            state = "not on remote"
+        print(f"  {name:<10} {p.key[:12]} {state}", file=sys.stderr)
+
+
+@app.command()
+@_errors
+def dag(config: ConfigOpt = None, set_: SetOpt = None,
+        dvc: Annotated[bool, typer.Option("--dvc", help="Print the dvc.yaml the registry generates.")] = False,
+        write: Annotated[bool, typer.Option(help="With --dvc: write dvc.yaml and params.yaml.")] = False,
+        ) -> None:
+    """Print the stage graph (stage <- inputs) for the config, or the generated dvc.yaml."""
+    from .config import load_config
+    from .plan import enabled_stages
+    from .registry import load_table
+
+    table = load_table()
+    if dvc:
+        from .dvcgen import dvc_yaml, params_yaml
+
+        text = dvc_yaml(table)
+        if write:
+            Path("dvc.yaml").write_text(text)
+            Path("params.yaml").write_text(params_yaml(table))
+        else:
+            print(text, end="")
+        return
+    loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
+    for name, inputs in enabled_stages(loaded.config, table).items():
+        print(f"{name:<10} <- {', '.join(inputs) if inputs else '(none)'}")
+
+
+@app.command()
+@_errors
+def simulate(
+    out_dir: Annotated[Path, typer.Argument(help="Where to write the K-RADAR-format tree.")],
+    geometry: Annotated[str, typer.Option(help="Tesseract geometry: full | demo | test.")] = "demo",
+    frames: Annotated[int, typer.Option(help="Frames per sequence.")] = 40,
+    sequences: Annotated[Optional[str], typer.Option(
+        help="Comma-separated sequence ids (default: the paper's 19).")] = None,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """Write a simulated K-RADAR-format tree (the demo profile's data) to OUT_DIR."""
+    if geometry not in ("full", "demo", "test"):
+        raise PipelineError(f"--geometry must be full, demo or test, not {geometry!r}")
+    try:
+        seqs = [int(s) for s in sequences.split(",")] if sequences else None
+    except ValueError:
+        raise PipelineError(f"--sequences: expected comma-separated integers, got {sequences!r}") from None
+    from stages.kradar.simulator import simulate_tree
+
+    summary = simulate_tree(out_dir=out_dir, geometry=geometry, sequences=seqs,
+                            frames_per_sequence=frames, seed=seed)
+    print(json.dumps(summary, default=str))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""The DAG and every stage's recipe key under a config, computed without running (or importing)
+any stage: keys chain statically, because each input key is itself a recipe key."""
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from artifacts.codehash import CodeError, CodeHasher, combined_hash
+from artifacts.digest import file_digest, recipe_key
+from schemas.base import SCHEMA_VERSION
+
+from .errors import ConfigError, PipelineError
+from .registry import StageSpec, StageTable
+
+
+@dataclass(frozen=True)
+class StagePlan:
+    spec: StageSpec
+    key: str
+    recipe: dict[str, Any]            # what the key hashes (kept in refs to explain staleness)
+    code_modules: dict[str, str]      # module -> normalised hash (names the module that changed)
+    inputs: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+def _is_content_file(annotation: Any, info: Any = None) -> bool:
+    extra = getattr(info, "json_schema_extra", None)
+    if isinstance(extra, dict) and extra.get("recipe") == "content":
+        return True
+    for meta in getattr(annotation, "__metadata__", ()):
+        extra = getattr(meta, "json_schema_extra", None)
+        if isinstance(extra, dict) and extra.get("recipe") == "content":
+            return True
+    return any(_is_content_file(arg) for arg in typing.get_args(annotation))
+
+
+def recipe_section(section: Any, where: str) -> Any:
+    """A section's JSON value for the recipe: `ContentFile` values become their file's digest,
+    so moving a file changes nothing and editing it changes the key."""
+    from pydantic import BaseModel
+
+    data = section.model_dump(mode="json")
+    for name, info in type(section).model_fields.items():
+        value = getattr(section, name)
+        if isinstance(value, BaseModel):
+            data[name] = recipe_section(value, f"{where}.{name}")
+        elif value is not None and _is_content_file(info.annotation, info):
+            try:
+                data[name] = file_digest(Path(value))
+            except OSError as e:
+                raise ConfigError(f"config key '{where}.{name}': cannot read {value}: "
+                                  f"{e.strerror or e}") from None
+    return data
+
+
+def enabled_stages(cfg: Any, table: StageTable) -> dict[str, tuple[str, ...]]:
+    """Enabled stage -> its inputs, in table (topological) order."""
+    out: dict[str, tuple[str, ...]] = {}
+    for spec in table.stages:
+        if not spec.enabled(cfg):
+            continue
+        inputs = tuple(spec.inputs(cfg))
+        for name in inputs:
+            if name not in out:
+                why = "is disabled by the config" if name in table.names else "does not exist"
+                raise PipelineError(f"stage {spec.name!r} needs input {name!r}, which {why}")
+        out[spec.name] = inputs
+    return out
+
+
+def plan(cfg: Any, table: StageTable, hasher: CodeHasher) -> dict[str, StagePlan]:
+    """Every enabled stage's key, recipe and code modules."""
+    plans: dict[str, StagePlan] = {}
+    for name, inputs in enabled_stages(cfg, table).items():
+        spec = table.spec(name)
+        try:
+            modules = hasher.module_hashes(spec.module)
+        except CodeError as e:
+            raise PipelineError(f"stage {name!r}: {e}") from None
+        recipe = {
+            "stage": name,
+            "code": combined_hash(modules),
+            "config": {s: recipe_section(getattr(cfg, s), s) for s in spec.sections},
+            "inputs": {i: plans[i].key for i in inputs},
+            "schema_version": SCHEMA_VERSION,
+        }
+        plans[name] = StagePlan(spec, recipe_key(recipe), recipe, modules, inputs)
+    hasher.save()
+    return plans
+
+
+def descendants(graph: dict[str, tuple[str, ...]], start: str) -> list[str]:
+    out = {start}
+    for name, inputs in graph.items():  # topological order: one pass suffices
+        if out.intersection(inputs):
+            out.add(name)
+    return [n for n in graph if n in out]
+
+
+def ancestors(graph: dict[str, tuple[str, ...]], target: str) -> list[str]:
+    out, todo = set(), [target]
+    while todo:
+        n = todo.pop()
+        if n not in out:
+            out.add(n)
+            todo.extend(graph[n])
+    return [n for n in graph if n in out]
+
+
+def select(graph: dict[str, tuple[str, ...]], *, until: str | None = None,
+           only: str | None = None, from_: str | None = None) -> tuple[list[str], list[str]]:
+    """(stages to run, stages whose artifacts are needed): `needed` is a superset of `run`,
+    in topological order; needed-but-not-run stages must already exist (or be restorable)."""
+    chosen = [s for s in (until, only, from_) if s is not None]
+    if len(chosen) > 1:
+        raise PipelineError("use at most one of --until, --only, --from")
+    for s in chosen:
+        if s not in graph:
+            import difflib
+
+            close = difflib.get_close_matches(s, list(graph), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (stages: {', '.join(graph)})"
+            raise PipelineError(f"unknown or disabled stage {s!r}{hint}")
+    if until:
+        run = ancestors(graph, until)
+    elif only:
+        run = [only]
+    elif from_:
+        run = descendants(graph, from_)
+    else:
+        run = list(graph)
+    needed: set[str] = set()
+    for s in run:
+        needed.update(ancestors(graph, s))
+    return run, [n for n in graph if n in needed]

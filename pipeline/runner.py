@@ -1,0 +1,264 @@
+"""The runner: for each selected stage, reuse (cached), restore from a remote (restored) or run
+and commit (ran). One line per stage goes to stderr; stage errors become `stage 'X' failed`."""
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from artifacts.manifest import StoreError, check_name
+from artifacts.remote import Remote
+from artifacts.store import Store
+from artifacts.view import Artifact
+from artifacts.digest import canonical_json, recipe_key
+
+from .errors import PipelineError
+from .plan import StagePlan
+from .registry import StageTable
+
+
+class StageFailed(PipelineError):
+    """A stage raised or returned invalid outputs; earlier artifacts are intact."""
+
+
+@dataclass
+class StageResult:
+    name: str
+    action: str                     # ran | cached | restored
+    key: str
+    seconds: float
+    partitions: dict[str, int] | None = None
+
+    def as_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"name": self.name, "action": self.action, "key": self.key,
+                               "seconds": round(self.seconds, 3)}
+        if self.partitions is not None:
+            out["partitions"] = self.partitions
+        return out
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+@dataclass
+class Runner:
+    store: Store
+    cfg: Any
+    table: StageTable
+    plans: dict[str, StagePlan]
+    remote: Remote | None = None
+    force: bool = False
+    debug: bool = False
+    echo: Callable[[str], None] = _stderr
+    results: list[StageResult] = field(default_factory=list)
+
+    def run(self, to_run: list[str], needed: list[str]) -> list[StageResult]:
+        """Make every `needed` artifact available, running those in `to_run` if required."""
+        for name in needed:
+            started = time.perf_counter()
+            result = self._stage(self.plans[name], runnable=name in to_run)
+            result.seconds = time.perf_counter() - started
+            self.results.append(result)
+            self.echo(f"  {name:<10} {result.action:<8} {result.key[:12]}  "
+                      f"{result.seconds:6.2f}s{_parts_text(result.partitions)}")
+        return self.results
+
+    # -- one stage --------------------------------------------------------------------------
+    def _stage(self, p: StagePlan, runnable: bool) -> StageResult:
+        force = self.force and runnable
+        if not force and self.store.has(p.name, p.key):
+            return self._done(p, "cached", self._cached_parts(p))
+        if not force and self.remote is not None and self.remote.has(p.name, p.key):
+            counts = self.remote.pull(self.store, p.name, p.key)
+            return self._done(p, "restored", self._parts(p, 0, **counts))
+        if not runnable:
+            raise PipelineError(
+                f"stage {p.name!r} is needed as an input but has no artifact for this config "
+                f"(key {p.key[:12]}); run `pipeline run --until {p.name}` first")
+        with self._locked(p.name, p.key):
+            if not force and self.store.has(p.name, p.key):  # computed while we waited
+                return self._done(p, "cached", self._cached_parts(p))
+            self.store.clean_staging(p.name, p.key)
+            parts = self._execute(p, force)
+        return self._done(p, "ran", parts)
+
+    def _done(self, p: StagePlan, action: str, parts: dict[str, int] | None) -> StageResult:
+        n = None if parts is None else sum(parts.values())
+        self.store.write_ref(p.name, p.key, p.recipe, p.code_modules, n_partitions=n)
+        return StageResult(p.name, action, p.key, 0.0, parts)
+
+    def _parts(self, p: StagePlan, ran: int = 0, cached: int = 0,
+               restored: int = 0) -> dict[str, int] | None:
+        if not p.spec.partitioned:
+            return None
+        return {"ran": ran, "cached": cached, "restored": restored}
+
+    def _cached_parts(self, p: StagePlan) -> dict[str, int] | None:
+        if not p.spec.partitioned:
+            return None
+        # The ref remembers the count, so a no-op run does not read a (large) manifest.
+        ref = self.store.read_ref(p.name)
+        if ref and ref.get("key") == p.key and isinstance(ref.get("n_partitions"), int):
+            return self._parts(p, cached=ref["n_partitions"])
+        return self._parts(p, cached=len(self.store.manifest(p.name, p.key).get("partitions", {})))
+
+    def _locked(self, stage: str, key: str):  # noqa: ANN202
+        lock = self.store.lock(stage, key)
+
+        def waiting(owner: dict[str, Any]) -> None:
+            self.echo(f"  {stage:<10} waiting  (another run holds it: pid {owner.get('pid')} "
+                      f"on {owner.get('host')})")
+
+        lock.acquire(on_wait=waiting)
+        return _Release(lock)
+
+    def _execute(self, p: StagePlan, force: bool) -> dict[str, int] | None:
+        module = self._import(p)
+        section = getattr(self.cfg, p.spec.section)
+        extras = {s: getattr(self.cfg, s) for s in p.spec.extra_sections}
+        inputs: dict[str, Artifact] = {i: self.store.load(i, self.plans[i].key) for i in p.inputs}
+        started = time.perf_counter()
+        parts_done: dict[str, str] | None = None
+        counts = None
+        if p.spec.partitioned:
+            parts_done, counts = self._run_partitions(p, module, section, inputs, extras, force)
+        staging = self.store.staging(p.name, p.key)
+        try:
+            if parts_done is None:
+                scratch = self.store.scratch_dir(p.name, p.key)
+                raw = self._call(p, "run", module.run, section, inputs, staging.out, scratch,
+                                 **extras)
+            else:
+                self.store.link_partitions(staging, parts_done)
+                committed = {n: (self.store.partition_dir(p.name, k),
+                                 self.store.partition_manifest(p.name, k)["summary"])
+                             for n, k in parts_done.items()}
+                raw = self._call(p, "finalize", module.finalize, section, inputs, committed,
+                                 staging.out, **extras)
+            outputs = self._validate_outputs(p, raw)
+            self.store.commit(staging, recipe=p.recipe, code_modules=p.code_modules,
+                              outputs=outputs, seconds=time.perf_counter() - started,
+                              partitions=parts_done)
+        except StoreError as e:
+            raise StageFailed(f"stage {p.name!r} failed: {e}") from None
+        finally:
+            self.store.discard(staging)
+        return counts
+
+    def _run_partitions(self, p: StagePlan, module: Any, section: Any,
+                        inputs: Mapping[str, Artifact], extras: dict[str, Any],
+                        force: bool) -> tuple[dict[str, str], dict[str, int]]:
+        fingerprints = self._call(p, "partitions", module.partitions, section, inputs, **extras)
+        if not isinstance(fingerprints, Mapping):
+            raise StageFailed(f"stage {p.name!r} failed: partitions() must return a mapping "
+                              f"name -> fingerprint, got {type(fingerprints).__name__}")
+        counts = {"ran": 0, "cached": 0, "restored": 0}
+        done: dict[str, str] = {}
+        for name, fp in fingerprints.items():
+            try:
+                check_name(name, "partition name", f"stage {p.name!r}")
+            except StoreError as e:
+                raise StageFailed(f"stage {p.name!r} failed: {e}") from None
+            precipe = {"stage": p.name, "code": p.recipe["code"], "config": p.recipe["config"],
+                       "partition": name, "fingerprint": str(fp),
+                       "schema_version": p.recipe["schema_version"]}
+            pkey = recipe_key(precipe)
+            done[name] = pkey
+            if not force and self.store.has_partition(p.name, pkey):
+                counts["cached"] += 1
+                continue
+            if not force and self.remote is not None and self.remote.has_partition(p.name, pkey):
+                self.remote.pull_partition(self.store, p.name, pkey)
+                counts["restored"] += 1
+                continue
+            with self._locked(p.name, pkey):
+                if not force and self.store.has_partition(p.name, pkey):
+                    counts["cached"] += 1
+                    continue
+                self.store.clean_staging(p.name, pkey)
+                staging = self.store.staging(p.name, pkey)
+                try:
+                    scratch = self.store.scratch_dir(p.name, pkey)
+                    summary = self._call(p, f"partition {name!r}", module.run_partition, section,
+                                         inputs, name, staging.out, scratch, **extras)
+                    summary = self._json_object(p, f"partition {name!r} summary", summary)
+                    self.store.commit_partition(staging, name, precipe, summary)
+                except StoreError as e:
+                    raise StageFailed(f"stage {p.name!r} failed: partition {name!r}: {e}") from None
+                finally:
+                    self.store.discard(staging)
+            counts["ran"] += 1
+        return done, counts
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _import(self, p: StagePlan) -> Any:
+        try:
+            return importlib.import_module(p.spec.module)
+        except Exception as e:  # noqa: BLE001 - reported as the stage's failure
+            raise self._failure(p, "import", e) from None
+
+    def _call(self, p: StagePlan, what: str, fn: Callable[..., Any], *args: Any,
+              **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except PipelineError:
+            raise
+        except Exception as e:  # noqa: BLE001 - reported as the stage's failure
+            raise self._failure(p, what, e) from None
+
+    def _failure(self, p: StagePlan, what: str, e: BaseException) -> StageFailed:
+        log = self.store.log_path(p.name, p.key)
+        text = "".join(traceback.format_exception(e))
+        log.write_text(f"stage {p.name} key {p.key} ({what})\n{text}")
+        if self.debug:
+            self.echo(text.rstrip())
+        return StageFailed(f"stage {p.name!r} failed: {type(e).__name__}: {e}\n"
+                           f"  (traceback: {log})")
+
+    def _json_object(self, p: StagePlan, what: str, value: Any) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise StageFailed(f"stage {p.name!r} failed: {what} must be a dict, "
+                              f"got {type(value).__name__}")
+        try:
+            canonical_json(value)
+        except (TypeError, ValueError) as e:
+            raise StageFailed(f"stage {p.name!r} failed: {what} is not JSON: {e}") from None
+        return value
+
+    def _validate_outputs(self, p: StagePlan, raw: Any) -> dict[str, Any]:
+        from pydantic import ValidationError
+
+        raw = self._json_object(p, "the returned outputs", raw)
+        try:
+            model = self.table.outputs_model(p.name)
+        except (ImportError, AttributeError) as e:
+            raise StageFailed(f"stage {p.name!r} failed: no outputs schema ({e})") from None
+        try:
+            return model.model_validate(raw).model_dump(mode="json")
+        except ValidationError as e:
+            errs = "; ".join(f"{'.'.join(map(str, x['loc'])) or '<root>'}: {x['msg']}"
+                             for x in e.errors())
+            raise StageFailed(f"stage {p.name!r} failed: invalid outputs ({model.__name__}): "
+                              f"{errs}") from None
+
+
+class _Release:
+    def __init__(self, lock: Any) -> None:
+        self.lock = lock
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        self.lock.release()
+
+
+def _parts_text(parts: dict[str, int] | None) -> str:
+    if parts is None:
+        return ""
+    return "  partitions: " + ", ".join(f"{v} {k}" for k, v in parts.items())

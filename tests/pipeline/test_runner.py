@@ -1,0 +1,173 @@
+"""The runner through the real CLI, on fixture stages: caching, staleness and its causes,
+failures, crash recovery and concurrent runs (issue 2, "Must show")."""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+ALL = {"ingest", "project", "captions", "score"}
+
+
+def test_noop_rerun_reports_every_stage_cached(fx):
+    first = fx.run_json("run")
+    assert [s["action"] for s in first["stages"]] == ["ran"] * 4
+    assert first["stages"][1]["partitions"] == {"ran": 3, "cached": 0, "restored": 0}
+    second = fx.run_json("run", "--until", "score")
+    assert [s["action"] for s in second["stages"]] == ["cached"] * 4
+    assert [s["key"] for s in second["stages"]] == [s["key"] for s in first["stages"]]
+    assert second["stages"][1]["partitions"] == {"ran": 0, "cached": 3, "restored": 0}
+
+
+def test_noop_run_imports_nothing_heavy(fx):
+    fx.run("run")
+    probe = ("import runpy, sys\nsys.argv = ['pipeline', 'run']\n"
+             "try:\n    runpy.run_module('pipeline', run_name='__main__')\n"
+             "except SystemExit as e:\n    assert not e.code, e.code\n"
+             "print(sorted(m for m in ('torch', 'transformers', 'dask', 'zarr', 'numpy', "
+             "'matplotlib', 'fsspec') if m in sys.modules))")
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", probe], cwd=fx.root, env=fx.env,
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_config_edit_marks_exactly_that_stage_and_downstream(fx):
+    fx.run("run")
+    report = json.loads(fx.run("status", "--json", "-s", "captions.top_k=3").stdout)
+    by = {s["name"]: s for s in report["stages"]}
+    assert by["ingest"]["state"] == by["project"]["state"] == "fresh"
+    assert by["captions"]["state"] == "stale"
+    assert by["captions"]["causes"] == [{"kind": "config", "detail": "captions.top_k: 4 -> 3"}]
+    assert by["score"]["state"] == "stale"
+    assert [c["kind"] for c in by["score"]["causes"]] == ["input"]
+    assert by["score"]["causes"][0]["detail"].startswith("captions: ")
+    explain = fx.run("status", "--explain", "-s", "captions.top_k=3").stdout
+    assert "captions.top_k: 4 -> 3" in explain
+    acts = fx.actions("-s", "captions.top_k=3")
+    assert acts == {"ingest": "cached", "project": "cached", "captions": "ran", "score": "ran"}
+    # The ref now points at top_k=3: going back explains the reverse change.
+    back = json.loads(fx.run("status", "--json").stdout)["stages"][2]
+    assert back["state"] == "fresh"  # the top_k=4 artifact is still committed
+
+
+def test_code_edits_cosmetic_vs_logic(fx):
+    fx.run("run")
+    fx.edit("captions", '"""Fixture captions', '# a new comment\n"""Fixture captions, reworded')
+    fx.edit("helper", "def top(rows, k):\n", "def top(rows, k):\n    \"\"\"New docstring.\"\"\"\n")
+    states = {s["name"]: s["state"] for s in json.loads(fx.run("status", "--json").stdout)["stages"]}
+    assert states == dict.fromkeys(["ingest", "project", "captions", "score"], "fresh")
+
+    fx.edit("helper", "[-k:]", "[-k:][::-1]")  # logic change in a helper imported in a function
+    by = {s["name"]: s for s in json.loads(fx.run("status", "--json").stdout)["stages"]}
+    assert by["captions"]["state"] == "stale"
+    assert by["captions"]["causes"] == [{"kind": "code", "detail": "pipefx.helper: code changed"}]
+    assert by["project"]["state"] == "fresh" and by["score"]["state"] == "stale"
+    assert fx.actions() == {"ingest": "cached", "project": "cached", "captions": "ran",
+                            "score": "ran"}
+
+    fx.edit("textutil", '", ".join', '"; ".join')  # a relatively imported helper
+    by = {s["name"]: s for s in json.loads(fx.run("status", "--json").stdout)["stages"]}
+    assert by["captions"]["causes"] == [{"kind": "code", "detail": "pipefx.textutil: code changed"}]
+
+    fx.edit("captions", "cfg.top_k)", "cfg.top_k + 0)")  # logic change in the stage module
+    by = {s["name"]: s for s in json.loads(fx.run("status", "--json").stdout)["stages"]}
+    details = [c["detail"] for c in by["captions"]["causes"]]
+    assert "pipefx.captions: code changed" in details
+
+
+def test_failing_stage_names_itself_and_keeps_earlier_artifacts(fx):
+    proc = fx.run("run", "--json", "-s", "score.fail=true", check=False)
+    assert proc.returncode == 1
+    assert "stage 'score' failed: RuntimeError: the fixture was told to fail" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    done = {s["name"]: s["action"] for s in json.loads(proc.stdout)["stages"]}
+    assert done == {"ingest": "ran", "project": "ran", "captions": "ran"}
+    logs = list((fx.store / "logs").glob("*-score-*.log"))
+    assert logs and "Traceback" in logs[0].read_text()
+    assert fx.run("verify").returncode == 0
+    assert fx.actions() == {"ingest": "cached", "project": "cached", "captions": "cached",
+                            "score": "ran"}
+    debug = fx.run("run", "--debug", "-s", "score.fail=true", check=False)
+    assert debug.returncode == 1 and "Traceback" in debug.stderr
+
+
+def test_sigkill_mid_partitioned_stage_resumes_unfinished_partitions(fx):
+    args = ("-s", "ingest.sequences=[1,2,3,4,5]", "-s", "project.delay_s=0.5")
+    proc = fx.popen("run", *args)
+    parts = fx.store / "partitions" / "project"
+    deadline = time.monotonic() + 30
+    while len(list(parts.glob("*/manifest.json"))) < 2:
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list(parts.glob("*/manifest.json")))
+    assert 2 <= done < 5
+    assert not (fx.store / "objects" / "project").exists() or \
+        not list((fx.store / "objects" / "project").iterdir())
+    status = {s["name"]: s["state"] for s in
+              json.loads(fx.run("status", "--json", *args).stdout)["stages"]}
+    assert status["project"] == "missing"
+    assert fx.run("verify").returncode == 0
+    rerun = {s["name"]: s for s in fx.run_json("run", *args)["stages"]}
+    assert rerun["project"]["action"] == "ran"
+    assert rerun["project"]["partitions"] == {"ran": 5 - done, "cached": done, "restored": 0}
+    assert fx.run("verify").returncode == 0
+    # The killed writer's staging dir is gone (removed by the rerun or gc).
+    fx.run("gc", "--older-than", "0s")
+    assert not any((fx.store / "staging").glob("*/*"))
+
+
+def test_two_concurrent_runs_compute_each_stage_once(fx):
+    args = ("run", "--json", "-s", "project.delay_s=0.3")
+    a, b = fx.popen(*args), fx.popen(*args)
+    outs = [p.communicate(timeout=60) for p in (a, b)]
+    assert a.returncode == 0 and b.returncode == 0, outs
+    runs = [json.loads(o)["stages"] for o, _ in outs]
+    for i, name in enumerate(["ingest", "project", "captions", "score"]):
+        actions = sorted(r[i]["action"] for r in runs)
+        assert actions == ["cached", "ran"], (name, actions)
+        assert runs[0][i]["key"] == runs[1][i]["key"]
+    ran = sum(r[1]["partitions"]["ran"] for r in runs)
+    assert ran == 3
+
+
+def test_selection_until_only_from(fx):
+    assert fx.actions("--until", "captions") == {"ingest": "ran", "captions": "ran"}
+    missing = fx.run("run", "--only", "score", check=False)
+    assert missing.returncode == 1 and "stage 'project' is needed" in missing.stderr
+    assert fx.actions("--only", "project") == {"ingest": "cached", "project": "ran"}
+    assert fx.actions("--from", "captions") == {"ingest": "cached", "project": "cached",
+                                                "captions": "cached", "score": "ran"}
+    forced = fx.actions("--only", "captions", "--force")
+    assert forced == {"ingest": "cached", "captions": "ran"}
+    bad = fx.run("run", "--until", "scor", check=False)
+    assert bad.returncode == 1 and "did you mean 'score'?" in bad.stderr
+
+
+def test_content_file_enters_the_key_by_content(fx, tmp_path):
+    pred = tmp_path / "pred.jsonl"
+    pred.write_text("a\n")
+    fx.run("run", "-s", f"score.predictions={pred}")
+    moved = tmp_path / "moved.jsonl"
+    moved.write_text("a\n")
+    assert fx.actions("-s", f"score.predictions={moved}")["score"] == "cached"
+    moved.write_text("b\n")
+    by = {s["name"]: s for s in
+          json.loads(fx.run("status", "--json", "-s", f"score.predictions={moved}").stdout)["stages"]}
+    assert by["score"]["state"] == "stale"
+    assert by["score"]["causes"][0]["kind"] == "config"
+    assert by["score"]["causes"][0]["detail"].startswith("score.predictions: blake2b:")
+    gone = fx.run("status", "-s", f"score.predictions={tmp_path}/nope.jsonl", check=False)
+    assert gone.returncode == 1 and "score.predictions" in gone.stderr and "nope.jsonl" in gone.stderr
+
+
+def test_show_prints_manifest_with_path(fx):
+    fx.run("run")
+    m = json.loads(fx.run("show", "project", "--json").stdout)
+    assert m["stage"] == "project" and m["outputs"] == {"total": 189.0}
+    assert m["path"].endswith(m["key"]) and sorted(m["partitions"]) == ["1", "2", "3"]
+    assert "stats.json" in m["files"] and m["schema_version"] == 1
+    assert "project" in fx.run("show", "project").stdout

@@ -1,14 +1,27 @@
 """`score` stage: caption-as-detection metrics per weather and sequence."""
 from __future__ import annotations
 
+from typing import Literal
+
+from pydantic import Field
+
 from .base import ContentFile, Outputs, Section
 
 
 class ScoreConfig(Section):
-    predictions: ContentFile | None = None  # a predictions JSONL to score instead of decode's output
-    bootstrap: int = 1000
+    # A predictions JSONL to score instead of decode's output (in the recipe by its content).
+    predictions: ContentFile | None = None
+    format: Literal["prose", "json"] | None = None  # None: decode's format, else captions'
+    bootstrap: int = Field(1000, ge=0)      # bootstrap replicates for the CIs (0: no CIs)
+    ci_level: float = Field(0.95, gt=0, lt=1)
     seed: int = 0
+    qualitative_per_weather: int = Field(2, ge=0, le=8)  # frames per weather in qualitative.png
 
 
 class ScoreOutputs(Outputs):
-    overall: dict[str, float]
+    overall: dict[str, float | None]
+    prior: dict[str, float | None]
+    format: str
+    n_frames: int
+    parse_status: dict[str, int]
+    swap_changed_fraction: dict[str, float] | None = None

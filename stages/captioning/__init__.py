@@ -1,0 +1,1 @@
+"""Caption rendering, parsing, sectors, metrics, figures (captions and score stages)."""

@@ -1,0 +1,212 @@
+"""Caption-as-detection metrics (design.md §5; definitions in docs/captions.md).
+
+Each frame reduces to a row of additive counts (`STATS`); every metric is a ratio of column
+sums, so overall / per-weather / per-sequence scores and bootstrap replicates are all one matrix
+product over the same per-frame table.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .parse import ParsedObject
+from .sectors import WIDTH_DEG
+from .vocab import WORD_ID
+
+STATS = ("tp", "n_pred", "n_gt", "range_abs", "range_n", "az_abs", "az_n", "bearing_ok",
+         "bearing_n", "halluc", "failed", "frames")
+_C = {name: i for i, name in enumerate(STATS)}
+METRICS = ("f1", "precision", "recall", "range_mae", "bearing_acc", "azimuth_mae",
+           "hallucination", "parse_failure_rate")
+# Hungarian cost = |Δrange| + AZ_TIEBREAK·|Δazimuth°|: range decides, azimuth breaks ties.
+AZ_TIEBREAK = 1e-3
+_MISSING_RANGE_COST = 1e6  # an object without a range is matched last, and not in the MAE
+
+
+def _arrays(frames: Sequence[Sequence[ParsedObject]]):
+    """Flat per-object arrays: frame index, class id, range, azimuth, sector (-1 unknown)."""
+    objs = [(i, o) for i, f in enumerate(frames) for o in f]
+    n = len(objs)
+    frame = np.fromiter((i for i, _ in objs), dtype=np.int64, count=n)
+    cls = np.fromiter((WORD_ID[o.cls] for _, o in objs), dtype=np.int64, count=n)
+    rng = np.fromiter((np.nan if o.range_m is None else o.range_m for _, o in objs),
+                      dtype=float, count=n)
+    az = np.fromiter((np.nan if o.azimuth_deg is None else o.azimuth_deg for _, o in objs),
+                     dtype=float, count=n)
+    sec = np.fromiter((-1 if o.sector is None else o.sector for _, o in objs),
+                      dtype=np.int64, count=n)
+    return frame, cls, rng, az, sec
+
+
+def _pair_cost(pr, pa, ps, gr, ga, gs):
+    """Matching cost between predicted and GT objects (broadcasts)."""
+    dr = np.abs(pr - gr)
+    dr = np.where(np.isfinite(dr), dr, _MISSING_RANGE_COST)
+    da = np.abs(pa - ga)
+    # No azimuth in degrees (prose): compare sectors instead, in degrees of sector width.
+    dsec = np.where((ps >= 0) & (gs >= 0), np.abs(ps - gs) * WIDTH_DEG, 0.0)
+    return dr + AZ_TIEBREAK * np.where(np.isfinite(da), da, dsec)
+
+
+def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[ParsedObject]],
+                failed: Sequence[bool] | None = None) -> np.ndarray:
+    """Per-frame counts (n_frames × len(STATS)) for GT and predicted objects of each frame."""
+    from scipy.optimize import linear_sum_assignment
+
+    n = len(gt)
+    if len(pred) != n:
+        raise ValueError(f"{len(pred)} prediction frames for {n} GT frames")
+    n_cls = len(WORD_ID)
+    out = np.zeros((n, len(STATS)))
+    out[:, _C["frames"]] = 1
+    if failed is not None:
+        out[:, _C["failed"]] = np.asarray(failed, dtype=float)
+    gf, gc, gr, ga, gs = _arrays(gt)
+    pf, pc, pr, pa, ps = _arrays(pred)
+    g_count = np.bincount(gf * n_cls + gc, minlength=n * n_cls).reshape(n, n_cls)
+    p_count = np.bincount(pf * n_cls + pc, minlength=n * n_cls).reshape(n, n_cls)
+    out[:, _C["tp"]] = np.minimum(g_count, p_count).sum(1)
+    out[:, _C["n_gt"]] = g_count.sum(1)
+    out[:, _C["n_pred"]] = p_count.sum(1)
+    halluc = g_count[pf, pc] == 0
+    out[:, _C["halluc"]] = np.bincount(pf[halluc], minlength=n)
+
+    # Class-gated matching: pairs within each (frame, class) group present on both sides.
+    g_key, p_key = gf * n_cls + gc, pf * n_cls + pc
+    g_order, p_order = np.argsort(g_key, kind="stable"), np.argsort(p_key, kind="stable")
+    g_sorted, p_sorted = g_key[g_order], p_key[p_order]
+    both = np.flatnonzero((g_count > 0).ravel() & (p_count > 0).ravel())
+    g_lo, g_hi = np.searchsorted(g_sorted, both), np.searchsorted(g_sorted, both, "right")
+    p_lo, p_hi = np.searchsorted(p_sorted, both), np.searchsorted(p_sorted, both, "right")
+    single = (g_hi - g_lo == 1) & (p_hi - p_lo == 1)
+    # 1×1 groups (the common case) pair directly; larger ones go through the Hungarian solver.
+    pi, gi = [p_order[p_lo[single]]], [g_order[g_lo[single]]]
+    for k in np.flatnonzero(~single):
+        gidx, pidx = g_order[g_lo[k]:g_hi[k]], p_order[p_lo[k]:p_hi[k]]
+        cost = _pair_cost(pr[pidx, None], pa[pidx, None], ps[pidx, None],
+                          gr[None, gidx], ga[None, gidx], gs[None, gidx])
+        rows, cols = linear_sum_assignment(cost)
+        pi.append(pidx[rows])
+        gi.append(gidx[cols])
+    pi, gi = np.concatenate(pi).astype(np.int64), np.concatenate(gi).astype(np.int64)
+    frame = pf[pi]
+    dr, da = np.abs(pr[pi] - gr[gi]), np.abs(pa[pi] - ga[gi])
+    has_r, has_a = np.isfinite(dr), np.isfinite(da)
+    has_s = (ps[pi] >= 0) & (gs[gi] >= 0)
+    for col, weights in (("range_abs", np.where(has_r, dr, 0.0)), ("range_n", has_r),
+                         ("az_abs", np.where(has_a, da, 0.0)), ("az_n", has_a),
+                         ("bearing_ok", has_s & (ps[pi] == gs[gi])), ("bearing_n", has_s)):
+        out[:, _C[col]] = np.bincount(frame, weights=weights.astype(float), minlength=n)
+    return out
+
+
+def _ratio(num, den):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1), np.nan)
+
+
+def metrics_from_sums(s: np.ndarray) -> dict[str, np.ndarray]:
+    """Metric arrays from summed STATS (last axis); NaN where a metric is undefined."""
+    c = {name: s[..., i] for i, name in enumerate(STATS)}
+    return {
+        "f1": _ratio(2 * c["tp"], c["n_pred"] + c["n_gt"]),
+        "precision": _ratio(c["tp"], c["n_pred"]),
+        "recall": _ratio(c["tp"], c["n_gt"]),
+        "range_mae": _ratio(c["range_abs"], c["range_n"]),
+        "bearing_acc": _ratio(c["bearing_ok"], c["bearing_n"]),
+        "azimuth_mae": _ratio(c["az_abs"], c["az_n"]),
+        "hallucination": _ratio(c["halluc"], c["n_pred"]),
+        "parse_failure_rate": _ratio(c["failed"], c["frames"]),
+    }
+
+
+def _clean(x) -> float | None:
+    x = float(x)
+    return None if np.isnan(x) else x
+
+
+def summarise(stats: np.ndarray) -> dict[str, float | int | None]:
+    """Micro-averaged metrics over the frames (rows) of `stats`; None = undefined."""
+    m = {k: _clean(v) for k, v in metrics_from_sums(stats.sum(0)).items()}
+    m["n_frames"] = int(stats.shape[0])
+    return m
+
+
+def by_group(stats: np.ndarray, labels: Sequence) -> dict[str, dict]:
+    """summarise() per distinct label (e.g. weather, sequence), keys as strings, sorted."""
+    labels = np.asarray([str(x) for x in labels])
+    return {g: summarise(stats[labels == g]) for g in sorted(set(labels.tolist()), key=_natural)}
+
+
+def _natural(s: str):
+    return (0, int(s), "") if s.isdigit() else (1, 0, s)
+
+
+def stratum_replicates(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
+                       block: int = 100) -> dict[str, np.ndarray]:
+    """Bootstrap replicate sums per stratum: {stratum: (n_boot × len(STATS))}.
+
+    Each replicate resamples a stratum's frames with replacement, keeping its size. Strata are
+    drawn independently, so the replicate of any union of strata (a weather, everything) is
+    the sum of its strata's replicates: one resampling pass serves every grouping.
+    """
+    rng = np.random.default_rng(seed)
+    strata = np.asarray([str(x) for x in strata])
+    out = {}
+    for name in sorted(set(strata.tolist()), key=_natural):
+        part = stats[strata == name]
+        n = part.shape[0]
+        reps = []
+        for start in range(0, n_boot, block):
+            b = min(block, n_boot - start)
+            draws = rng.integers(0, n, size=(b, n))
+            w = np.bincount((np.arange(b)[:, None] * n + draws).ravel(),
+                            minlength=b * n).reshape(b, n)
+            reps.append(w @ part)
+        out[name] = np.concatenate(reps) if reps else np.zeros((0, len(STATS)))
+    return out
+
+
+def intervals(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list[float | None]]:
+    """Percentile intervals of every metric over replicate sums (n_boot × len(STATS))."""
+    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
+    out = {}
+    for name, values in metrics_from_sums(replicate_sums).items():
+        ok = values[np.isfinite(values)]
+        out[name] = [float(v) for v in np.percentile(ok, q)] if ok.size else [None, None]
+    return out
+
+
+def bootstrap(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
+              level: float = 0.95) -> dict[str, list[float | None]]:
+    """Percentile CIs over all frames, resampled *within each stratum* (sequence)."""
+    reps = stratum_replicates(stats, strata, n_boot, seed)
+    return intervals(sum(reps.values(), np.zeros((n_boot, len(STATS)))), level)
+
+
+def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
+                  level: float = 0.95) -> dict[str, dict]:
+    """CIs overall, per weather and per sequence from one sequence-stratified resampling."""
+    reps = stratum_replicates(stats, seq, n_boot, seed)
+    weather_of = {str(s): str(w) for s, w in zip(seq, weather)}
+    per_weather: dict[str, np.ndarray] = {}
+    for s, r in reps.items():
+        w = weather_of[s]
+        per_weather[w] = per_weather.get(w, 0) + r
+    total = sum(reps.values(), np.zeros((n_boot, len(STATS))))
+    return {"overall": intervals(total, level),
+            "per_weather": {w: intervals(per_weather[w], level)
+                            for w in sorted(per_weather, key=_natural)},
+            "per_sequence": {s: intervals(r, level) for s, r in reps.items()}}
+
+
+def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
+    """{"overall", "per_weather", "per_sequence"} from per-frame stats."""
+    return {"overall": summarise(stats), "per_weather": by_group(stats, weather),
+            "per_sequence": by_group(stats, seq)}
+
+
+__all__ = ["STATS", "METRICS", "frame_stats", "summarise", "by_group", "bootstrap",
+           "bootstrap_all", "stratum_replicates", "intervals", "score_frames",
+           "metrics_from_sums"]

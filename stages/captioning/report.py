@@ -1,0 +1,94 @@
+"""report.md of the score stage: the paper's Table I layout, per weather, swap test, norms."""
+from __future__ import annotations
+
+# (label, key, digits) in the order of the paper's Table I.
+ROWS = (("Class F1", "f1", 3), ("Precision", "precision", 3), ("Recall", "recall", 3),
+        ("Range MAE (m)", "range_mae", 1), ("Bearing acc.", "bearing_acc", 3),
+        ("Azimuth MAE (°)", "azimuth_mae", 1), ("Hallucination", "hallucination", 3))
+SWAP_WARN_BELOW = 0.05  # a changed fraction under this means the radar barely matters
+
+
+def _fmt(v, digits: int) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def _ci(interval, digits: int) -> str:
+    if not interval or None in interval:
+        return ""
+    return f" [{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
+
+
+def render(scores: dict, *, fmt: str, source: str, prior_caption: str, level: float) -> str:
+    o, p = scores["overall"], scores["baselines"]["prior"]
+    ci = scores.get("ci", {}).get("overall", {})
+    pct = f"{level * 100:g}%"
+    lines = [
+        "# Caption-as-detection scores", "",
+        f"Format: **{fmt}** · frames scored: **{o['n_frames']}** · predictions: `{source}`", "",
+        f"Ground truth = the `{fmt}` captions (closest top-k objects in the FOV), parsed like "
+        "the predictions. Metric definitions: docs/captions.md.", "",
+        f"## Detection metrics (layout of the paper's Table I; model column: {pct} bootstrap CI)",
+        "", "| | **This model** | **Prior baseline** |", "|---|---|---|"]
+    for label, key, d in ROWS:
+        lines.append(f"| {label} | {_fmt(o[key], d)}{_ci(ci.get(key), d)} | {_fmt(p[key], d)} |")
+    ps = scores.get("parse_status", {})
+    lines += [f"| Parse failures | {_fmt(o['parse_failure_rate'], 3)} "
+              f"(ok {ps.get('ok', 0)}, partial {ps.get('partial', 0)}, "
+              f"failed {ps.get('failed', 0)}) | {_fmt(p['parse_failure_rate'], 3)} |", "",
+              f"Prior baseline = the most frequent train-split caption, predicted for every "
+              f"frame: `{prior_caption}`", "",
+              "## Per weather", "",
+              "| Weather | Frames | F1 | Precision | Recall | Range MAE | Bearing acc. | "
+              "Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    wci = scores.get("ci", {}).get("per_weather", {})
+    prior_w = scores.get("baselines_per_weather", {}).get("prior", {})
+    for w, m in scores["per_weather"].items():
+        pw = prior_w.get(w, {})
+        lines.append(
+            f"| {w} | {m['n_frames']} | {_fmt(m['f1'], 3)}{_ci(wci.get(w, {}).get('f1'), 3)} | "
+            f"{_fmt(m['precision'], 3)} | {_fmt(m['recall'], 3)} | {_fmt(m['range_mae'], 1)} | "
+            f"{_fmt(m['bearing_acc'], 3)} | {_fmt(m['azimuth_mae'], 1)} | "
+            f"{_fmt(m['hallucination'], 3)} | {_fmt(pw.get('f1'), 3)} | "
+            f"{_fmt(pw.get('hallucination'), 3)} |")
+    lines += ["", "Per-weather CIs resample frames within each sequence; with one sequence per "
+              "weather they reflect frame-to-frame variation on one route, not across routes.",
+              "", "## Per sequence", "", "| Sequence | Frames | F1 | Hallucination |",
+              "|---|---|---|---|"]
+    for s, m in scores["per_sequence"].items():
+        lines.append(f"| {s} | {m['n_frames']} | {_fmt(m['f1'], 3)} | "
+                     f"{_fmt(m['hallucination'], 3)} |")
+    lines += ["", "## Swap test (does the caption depend on the radar?)", ""]
+    lines += _swap_section(scores.get("swap_test"))
+    lines += ["", "## Token norms", ""]
+    norms = scores.get("token_norms")
+    if norms:
+        lines += ["| Tokens | Mean L2 norm |", "|---|---|"]
+        lines += [f"| {k} | {_fmt(v, 3)} |" for k, v in norms.items()]
+        if norms.get("token_norm_projector") and norms.get("token_norm_embedding"):
+            ratio = norms["token_norm_projector"] / norms["token_norm_embedding"]
+            lines += ["", f"Projector output / text embedding norm ratio: **{ratio:.2f}** "
+                      "(far from 1 is the paper's token-norm mismatch)."]
+    else:
+        lines.append("Not reported by the decode stage.")
+    return "\n".join(lines) + "\n"
+
+
+def _swap_section(swap: dict | None) -> list[str]:
+    if not swap:
+        return ["Not run: the predictions did not come with swap-test predictions."]
+    lines = ["| Radar input | Changed captions | F1 |", "|---|---|---|",
+             f"| all zeros | {_fmt(swap['changed_fraction_zeros'], 3)} | "
+             f"{_fmt(swap['f1_zeros'], 3)} |",
+             f"| Gaussian noise | {_fmt(swap['changed_fraction_noise'], 3)} | "
+             f"{_fmt(swap['f1_noise'], 3)} |", ""]
+    low = [k for k in ("changed_fraction_zeros", "changed_fraction_noise")
+           if swap[k] is not None and swap[k] < SWAP_WARN_BELOW]
+    if low:
+        lines.append(f"> **WARNING — THE CAPTIONS DO NOT DEPEND ON THE RADAR.** Replacing the "
+                     f"radar input changed under {SWAP_WARN_BELOW:.0%} of the captions "
+                     f"({', '.join(low)}). The model is generating from its language prior; "
+                     "its scores measure the prior, not radar perception.")
+    else:
+        lines.append("Captions change when the radar input is replaced: they depend on it.")
+    return lines

@@ -1,0 +1,50 @@
+"""`captions` stage: prose and JSON ground-truth captions for every ingested frame."""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.captions import CaptionsConfig
+from stages.captioning import render
+from stages.captioning.jsonl import InputError, read_jsonl, write_jsonl
+from stages.captioning.vocab import CLASS_WORDS
+from stages.common.progress import track
+
+_FRAME_KEYS = ("frame_id", "seq", "split", "weather", "objects")
+_OBJECT_KEYS = ("class", "range_m", "azimuth_deg")
+
+
+def caption_frame(frame: dict, cfg: CaptionsConfig) -> dict:
+    """One captions.jsonl row from one frames.jsonl row."""
+    count, objs = render.select(frame["objects"], top_k=cfg.top_k, max_range_m=cfg.max_range_m,
+                                max_abs_azimuth_deg=cfg.max_abs_azimuth_deg)
+    return {"frame_id": frame["frame_id"], "seq": frame["seq"], "split": frame["split"],
+            "weather": frame["weather"],
+            "prose": render.prose(count, objs, cfg.prose),
+            "json": render.json_caption(count, objs, with_count=cfg.json_count),
+            "n_objects": count,
+            "objects": [o.as_json() for o in objs]}
+
+
+def run(cfg: CaptionsConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
+    path = inputs["ingest"].file("frames.jsonl")
+    frames = list(read_jsonl(path, _FRAME_KEYS))
+    rows, n_fov = [], 0
+    for lineno, frame in track(frames, "captions"):
+        for j, o in enumerate(frame["objects"]):
+            missing = [k for k in _OBJECT_KEYS if k not in o]
+            if missing:
+                raise InputError(f"{path}:{lineno}: objects[{j}] lacks {', '.join(missing)}")
+        try:
+            row = caption_frame(frame, cfg)
+        except ValueError as exc:  # an unknown class
+            raise InputError(f"{path}:{lineno}: {exc}") from None
+        n_fov += row["n_objects"]
+        rows.append(row)
+    write_jsonl(out / "captions.jsonl", rows)
+    return {"format": cfg.format, "n_frames": len(rows), "top_k": cfg.top_k,
+            "class_words": dict(CLASS_WORDS), "n_objects_fov": n_fov,
+            "n_objects_described": sum(len(r["objects"]) for r in rows),
+            "json_count": cfg.json_count, "max_range_m": cfg.max_range_m,
+            "max_abs_azimuth_deg": cfg.max_abs_azimuth_deg}

@@ -1,0 +1,209 @@
+"""`score` stage: parse predicted captions and score them against the GT captions.
+
+Writes scores.json, report.md, weather.png and qualitative.png (docs/captions.md).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.score import ScoreConfig
+from stages.captioning import parse as parsing
+from stages.captioning.jsonl import InputError, read_jsonl, write_json, write_text
+
+_CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "objects")
+_TOKEN_NORMS = ("token_norm_projector", "token_norm_embedding")
+
+
+def read_predictions(path: Path, known: Mapping[str, dict]) -> dict[str, str]:
+    """frame_id -> generated text; InputError names file:line for unknown or repeated frames."""
+    preds: dict[str, str] = {}
+    for lineno, row in read_jsonl(path, ("frame_id", "text")):
+        fid = str(row["frame_id"])
+        if fid not in known:
+            raise InputError(f"{path}:{lineno}: frame_id {fid!r} is not in captions.jsonl")
+        if fid in preds:
+            raise InputError(f"{path}:{lineno}: frame_id {fid!r} appears twice")
+        preds[fid] = row["text"] if isinstance(row["text"], str) else ""
+    return preds
+
+
+def _prior_caption(captions: list[dict], fmt: str) -> str:
+    """The modal train-split caption text (ties: the lexicographically first)."""
+    counts = Counter(c[fmt] for c in captions if c["split"] == "train")
+    if not counts:
+        raise InputError("captions.jsonl has no train-split frames: the prior baseline needs "
+                         "them")
+    return min(counts.items(), key=lambda kv: (-kv[1], kv[0]))[0]
+
+
+def _parse_all(texts: list[str], fmt: str, top_k: int):
+    results = [parsing.parse(t, fmt, top_k) for t in texts]
+    objects = [r.objects if r.status != parsing.FAILED else [] for r in results]
+    return objects, [r.status == parsing.FAILED for r in results], results
+
+
+def _gt_objects(frames: list[dict], fmt: str, top_k: int) -> list[list]:
+    """Caption-parsed GT: our own captions must parse cleanly, or rendering has a bug."""
+    objects, _, results = _parse_all([f[fmt] for f in frames], fmt, top_k)
+    for f, r in zip(frames, results):
+        if r.status != parsing.OK:
+            raise RuntimeError(f"GT caption of {f['frame_id']} does not parse ({r.status}: "
+                               f"{'; '.join(r.issues)}): {f[fmt]!r}; custom captions.prose "
+                               "templates must stay parseable (docs/captions.md)")
+    return objects
+
+
+def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prior_text: str,
+                cfg: ScoreConfig) -> tuple[dict, list, list]:
+    """scores.json's metric sections for generated `texts` (one per captions.jsonl row in
+    `frames`), plus the parsed GT and predicted objects. No I/O: the benchmark times this."""
+    from stages.captioning import metrics
+
+    weather, seq = [f["weather"] for f in frames], [f["seq"] for f in frames]
+    gt = _gt_objects(frames, fmt, top_k)
+    pred_objs, failed, results = _parse_all(texts, fmt, top_k)
+    stats = metrics.frame_stats(gt, pred_objs, failed)
+    scores = metrics.score_frames(stats, weather, seq)
+
+    prior_objs, prior_failed, _ = _parse_all([prior_text], fmt, top_k)
+    prior_stats = metrics.frame_stats(gt, prior_objs * len(frames), prior_failed * len(frames))
+    prior = metrics.score_frames(prior_stats, weather, seq)
+    scores["baselines"] = {"prior": prior["overall"]}
+    scores["baselines_per_weather"] = {"prior": prior["per_weather"]}
+    if cfg.bootstrap:
+        scores["ci"] = {"level": cfg.ci_level, **metrics.bootstrap_all(
+            stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level)}
+    scores["format"] = fmt
+    scores["parse_status"] = {s: sum(r.status == s for r in results)
+                              for s in (parsing.OK, parsing.PARTIAL, parsing.FAILED)}
+    return scores, gt, pred_objs
+
+
+def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
+    from stages.captioning.report import render
+
+    cap_art = inputs["captions"]
+    captions = [row for _, row in read_jsonl(cap_art.file("captions.jsonl"), _CAPTION_KEYS)]
+    by_id = {c["frame_id"]: c for c in captions}
+    decode = inputs.get("decode") if cfg.predictions is None else None
+    fmt = cfg.format or (decode.outputs.get("format") if decode else None) \
+        or cap_art.outputs.get("format", "json")
+    if fmt not in ("prose", "json"):
+        raise InputError(f"unknown caption format {fmt!r} (decode/captions manifest)")
+    top_k = int(cap_art.outputs.get("top_k", 4))
+    pred_path = Path(cfg.predictions) if cfg.predictions else decode.file("predictions.jsonl")
+    preds = read_predictions(pred_path, by_id)
+    if not preds:
+        raise InputError(f"{pred_path}: no predictions to score")
+    frames = [c for c in captions if c["frame_id"] in preds]  # captions order: deterministic
+
+    texts = [preds[f["frame_id"]] for f in frames]
+    prior_text = _prior_caption(captions, fmt)
+    scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior_text, cfg)
+    if decode is not None:
+        swap = _swap_test(decode, preds, gt, frames, fmt, top_k)
+        if swap:
+            scores["swap_test"] = swap
+        # decode's schema defaults a norm it did not measure to 0: report only measured ones
+        norms = {k: float(decode.outputs[k]) for k in _TOKEN_NORMS
+                 if isinstance(decode.outputs.get(k), (int, float)) and decode.outputs[k] > 0}
+        if norms:
+            scores["token_norms"] = norms
+
+    write_json(out / "scores.json", scores)
+    write_text(out / "report.md", render(scores, fmt=fmt, source=str(pred_path),
+                                         prior_caption=prior_text, level=cfg.ci_level))
+    _figures(cfg, inputs, scores, frames, texts, gt, pred_objs, out)
+    swap = scores.get("swap_test")
+    return {"overall": _without_count(scores["overall"]),
+            "prior": _without_count(scores["baselines"]["prior"]),
+            "format": fmt, "n_frames": len(frames), "parse_status": scores["parse_status"],
+            "swap_changed_fraction": None if swap is None else
+            {kind: swap[f"changed_fraction_{kind}"] for kind in ("zeros", "noise")}}
+
+
+def _without_count(m: dict) -> dict:
+    return {k: v for k, v in m.items() if k != "n_frames"}
+
+
+def _swap_test(decode: Artifact, preds: dict[str, str], gt, frames, fmt, top_k) -> dict | None:
+    """Captions with the radar replaced by zeros / noise: how many change, and their F1."""
+    from stages.captioning import metrics
+
+    out = {}
+    for kind in ("zeros", "noise"):
+        path = decode.file(f"predictions_{kind}.jsonl")
+        if not path.is_file():
+            return None
+        swapped = read_predictions(path, preds)
+        missing = [f["frame_id"] for f in frames if f["frame_id"] not in swapped]
+        if missing:
+            raise InputError(f"{path}: no prediction for {len(missing)} scored frame(s), "
+                             f"e.g. {missing[0]!r}")
+        texts = [swapped[f["frame_id"]] for f in frames]
+        changed = sum(t.strip() != preds[f["frame_id"]].strip() for t, f in zip(texts, frames))
+        objs, failed, _ = _parse_all(texts, fmt, top_k)
+        out[f"changed_fraction_{kind}"] = changed / len(frames)
+        out[f"f1_{kind}"] = metrics.summarise(metrics.frame_stats(gt, objs, failed))["f1"]
+    return out
+
+
+def _figures(cfg, inputs, scores, frames, texts, gt, pred_objs, out: Path) -> None:
+    from stages.captioning import figures, sectors
+    from stages.captioning.heatmap import load_heatmap
+
+    figures.weather_bars(scores["per_weather"], scores["baselines_per_weather"]["prior"],
+                         out / "weather.png", ci=scores.get("ci", {}).get("per_weather"))
+    cameras = _camera_paths(inputs["ingest"])
+    panels = []
+    for i in _pick_frames(frames, cfg.qualitative_per_weather):
+        f = frames[i]
+        heat = load_heatmap(inputs["project"], f["seq"], f["frame_id"])
+        pred = [(o.azimuth_deg if o.azimuth_deg is not None else sectors.centre_of(o.sector),
+                 o.range_m) for o in pred_objs[i] if o.range_m is not None
+                and (o.azimuth_deg is not None or o.sector is not None)]
+        panels.append(figures.Panel(
+            title=f"{f['weather']} · {f['frame_id']}", camera=cameras.get(f["frame_id"]),
+            heatmap=None if heat is None else heat[0],
+            range_m=None if heat is None else heat[1],
+            azimuth_deg=None if heat is None else heat[2],
+            gt=[(o["azimuth_deg"], o["range_m"]) for o in f["objects"]], pred=pred,
+            gt_text=_summary(gt[i]), pred_text=_summary(pred_objs[i]), raw_text=texts[i]))
+    fov = inputs["captions"].outputs
+    figures.qualitative(panels, out / "qualitative.png",
+                        fov_deg=float(fov.get("max_abs_azimuth_deg", sectors.FOV_DEG)),
+                        max_range_m=float(fov.get("max_range_m", 80.0)))
+
+
+def _summary(objs) -> str:
+    """One line per parsed object: "sedan  13 m  -9° (slightly right)"."""
+    from stages.captioning.sectors import NAMES
+
+    lines = []
+    for o in objs:
+        rng = "?" if o.range_m is None else f"{o.range_m:g} m"
+        az = "" if o.azimuth_deg is None else f"{o.azimuth_deg:+g}° "
+        sec = "" if o.sector is None else f"({NAMES[o.sector]})"
+        lines.append(f"  {o.cls} {rng} {az}{sec}")
+    return "\n".join(lines) or "  (no objects)"
+
+
+def _pick_frames(frames: list[dict], per_weather: int) -> list[int]:
+    """Evenly spaced frames of each weather, preferring frames with GT objects."""
+    picked = []
+    for w in dict.fromkeys(f["weather"] for f in frames):
+        idx = [i for i, f in enumerate(frames) if f["weather"] == w]
+        with_objects = [i for i in idx if frames[i]["objects"]] or idx
+        n = min(per_weather, len(with_objects))
+        picked += [with_objects[(2 * j + 1) * len(with_objects) // (2 * n)] for j in range(n)]
+    return picked
+
+
+def _camera_paths(ingest: Artifact) -> dict[str, Path]:
+    path = ingest.file("frames.jsonl")
+    return {row["frame_id"]: Path(row["files"]["camera"])
+            for _, row in read_jsonl(path, ("frame_id",))
+            if isinstance(row.get("files"), dict) and row["files"].get("camera")}

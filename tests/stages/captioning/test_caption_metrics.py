@@ -1,0 +1,119 @@
+"""Metrics on hand-computed cases, GT against itself, and the bootstrap."""
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from stages.captioning import metrics, render
+from stages.captioning.parse import ParsedObject as P
+from stages.captioning.parse import parse
+from stages.captioning.vocab import CLASS_WORDS
+
+
+def J(cls, r, az):  # a JSON-style parsed object (degrees and sector)
+    from stages.captioning.sectors import sector_of
+    return P(cls, r, az, sector_of(az))
+
+
+def test_hand_computed_frames():
+    gt = [[J("sedan", 10, 0), J("sedan", 20, 10), J("pedestrian", 5, -20)],   # A
+          [],                                                                # B: empty / empty
+          [],                                                                # C: hallucination
+          [J("sedan", 30, 0)]]                                               # D: parse failure
+    pred = [[J("sedan", 12, 2), J("truck", 30, 0), J("sedan", 19, 6), J("sedan", 40, 0)],
+            [], [J("sedan", 5, 0)], []]
+    stats = metrics.frame_stats(gt, pred, failed=[False, False, False, True])
+    m = metrics.summarise(stats)
+    # A: sedan 2 GT vs 3 pred -> 2 TP; truck and pedestrian unmatched. C: 1 FP. D: 1 FN.
+    assert m["precision"] == pytest.approx(2 / 5)
+    assert m["recall"] == pytest.approx(2 / 4)
+    assert m["f1"] == pytest.approx(2 * 2 / (5 + 4))
+    # Hungarian on range pairs 12<->10 and 19<->20 (not 40): |2| + |1|
+    assert m["range_mae"] == pytest.approx(1.5)
+    assert m["azimuth_mae"] == pytest.approx((2 + 4) / 2)
+    # az 2 and 0 are both "ahead"; az 6 is "ahead" but GT 10 is "slightly left"
+    assert m["bearing_acc"] == pytest.approx(0.5)
+    assert m["hallucination"] == pytest.approx(2 / 5)  # the truck (A) and the sedan (C)
+    assert m["parse_failure_rate"] == pytest.approx(1 / 4)
+    assert m["n_frames"] == 4
+    per_frame = metrics.metrics_from_sums(stats)
+    assert per_frame["f1"][0] == pytest.approx(4 / 7)
+    assert np.isnan(per_frame["f1"][1])  # nothing to find, nothing predicted: undefined
+
+
+def test_matching_is_on_range_first_then_azimuth():
+    gt = [[J("sedan", 10, 40), J("sedan", 11, -40)]]
+    pred = [[J("sedan", 10, -40), J("sedan", 11, 40)]]
+    m = metrics.summarise(metrics.frame_stats(gt, pred))
+    assert (m["range_mae"], m["azimuth_mae"]) == (0.0, 80.0)
+    gt = [[J("sedan", 10, 0), J("sedan", 10, 40)]]
+    pred = [[J("sedan", 10, 38), J("sedan", 10, 1)]]  # equal ranges: azimuth breaks the tie
+    m = metrics.summarise(metrics.frame_stats(gt, pred))
+    assert (m["range_mae"], m["azimuth_mae"]) == (0.0, 1.5)
+
+
+def test_matching_is_class_gated_and_prose_has_no_azimuth():
+    gt = [[P("sedan", 10, None, 3), P("truck", 50, None, 0)]]
+    pred = [[P("truck", 11, None, 3), P("sedan", 49, None, 0)]]
+    m = metrics.summarise(metrics.frame_stats(gt, pred))
+    assert m["f1"] == 1.0 and m["range_mae"] == 39.0 and m["bearing_acc"] == 0.0
+    assert m["azimuth_mae"] is None and m["hallucination"] == 0.0
+
+
+def test_undefined_metrics_are_none():
+    m = metrics.summarise(metrics.frame_stats([[], []], [[], []], [True, False]))
+    assert m["precision"] is None and m["recall"] is None and m["f1"] is None
+    assert m["range_mae"] is None and m["hallucination"] is None
+    assert m["parse_failure_rate"] == 0.5
+    m = metrics.summarise(metrics.frame_stats([[J("sedan", 5, 0)]], [[]]))
+    assert m["recall"] == 0.0 and m["f1"] == 0.0 and m["precision"] is None
+
+
+def _random_frames(rnd, n):
+    return [[{"class": rnd.choice(sorted(CLASS_WORDS)), "range_m": rnd.uniform(0, 90),
+              "azimuth_deg": rnd.uniform(-60, 60)} for _ in range(rnd.randint(0, 7))]
+            for _ in range(n)]
+
+
+@pytest.mark.parametrize("fmt", ["prose", "json"])
+def test_gt_scored_against_itself_is_perfect(fmt):
+    rnd = random.Random(7)
+    texts = []
+    for objs in _random_frames(rnd, 300):
+        count, sel = render.select(objs, top_k=4)
+        texts.append(render.prose(count, sel) if fmt == "prose" else
+                     render.json_caption(count, sel))
+    gt = [parse(t, fmt, 4).objects for t in texts]
+    pred = [parse(t, fmt, 4).objects for t in texts]
+    m = metrics.summarise(metrics.frame_stats(gt, pred, [False] * len(gt)))
+    assert m["f1"] == m["precision"] == m["recall"] == m["bearing_acc"] == 1.0
+    assert m["range_mae"] == 0.0 and m["hallucination"] == 0.0
+    assert m["parse_failure_rate"] == 0.0
+    assert m["azimuth_mae"] == (0.0 if fmt == "json" else None)
+
+
+def test_groups_and_bootstrap():
+    gt = [[J("sedan", 10, 0)]] * 6
+    pred = [[J("sedan", 10, 0)], [J("sedan", 10, 0)], [], [J("truck", 9, 0)],
+            [J("sedan", 13, 0)], [J("sedan", 10, 0)]]
+    stats = metrics.frame_stats(gt, pred)
+    seq = [1, 1, 1, 2, 2, 2]
+    s = metrics.score_frames(stats, ["fog", "fog", "fog", "snow", "snow", "snow"], seq)
+    assert s["per_weather"]["fog"]["recall"] == pytest.approx(2 / 3)
+    assert s["per_sequence"]["2"]["hallucination"] == pytest.approx(1 / 3)
+    ci = metrics.bootstrap(stats, seq, 400, seed=0)
+    lo, hi = ci["recall"]
+    assert lo <= s["overall"]["recall"] <= hi and lo < hi
+    assert ci == metrics.bootstrap(stats, seq, 400, seed=0)  # seeded: reproducible
+    # sequence 1 has no hallucinated object: resampling inside it can never produce one
+    weather = ["fog"] * 3 + ["snow"] * 3
+    every = metrics.bootstrap_all(stats, weather, seq, 400, seed=0)
+    assert every["overall"] == ci  # the same draws, summed over sequences
+    assert every["per_sequence"]["1"]["hallucination"] == [0.0, 0.0]
+    assert every["per_weather"]["fog"] == every["per_sequence"]["1"]
+    lo, hi = every["per_weather"]["snow"]["f1"]
+    assert lo <= s["per_weather"]["snow"]["f1"] <= hi
+    perfect = metrics.frame_stats(gt, gt)
+    assert metrics.bootstrap(perfect, seq, 50, 0)["f1"] == [1.0, 1.0]

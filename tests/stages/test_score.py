@@ -1,0 +1,160 @@
+"""The `score` stage end to end on a tiny hand-made ingest/captions/project/decode fixture."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from artifacts.view import Artifact
+from schemas.captions import CaptionsConfig
+from schemas.score import ScoreConfig
+from stages import captions, score
+from stages.captioning.jsonl import InputError
+
+KEYS = {"f1", "precision", "recall", "range_mae", "bearing_acc", "azimuth_mae", "hallucination",
+        "parse_failure_rate", "n_frames"}
+SEQS = {1: ("train", "normal"), 38: ("test", "fog"), 46: ("test", "heavy_snow")}
+
+
+def _objects(seq, i):
+    if seq == 1:  # the train split: mostly one sedan ahead at 10 m (the prior's caption)
+        return [{"class": "Sedan", "range_m": 10.0, "azimuth_deg": 0.0}] if i < 3 else []
+    return [{"class": "Sedan", "range_m": 8.0 + 3 * i, "azimuth_deg": 20.0 - 9 * i},
+            {"class": "Pedestrian", "range_m": 30.0 - i, "azimuth_deg": -30.0}][: 1 + i % 2]
+
+
+def _write_jsonl(path, rows):
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+@pytest.fixture(scope="module")
+def fixture(tmp_path_factory):
+    import zarr
+    from PIL import Image
+
+    root = tmp_path_factory.mktemp("score")
+    frames = []
+    for seq, (split, weather) in SEQS.items():
+        for i in range(4):
+            cam = root / "cam" / f"{seq}_{i}.png"
+            cam.parent.mkdir(exist_ok=True)
+            img = np.zeros((48, 128, 3), np.uint8)
+            img[:, :64, 0] = 200  # left (front-left camera) half red, right half blue
+            img[:, 64:, 2] = 200
+            Image.fromarray(img).save(cam)
+            frames.append({"frame_id": f"{seq}/{i:05d}", "seq": seq, "split": split,
+                           "weather": weather, "files": {"camera": str(cam)},
+                           "objects": _objects(seq, i)})
+    (root / "ingest").mkdir()
+    _write_jsonl(root / "ingest" / "frames.jsonl", frames)
+    ingest = Artifact("ingest", "a" * 64, root / "ingest", {"outputs": {"n_frames": 12}})
+
+    (root / "captions").mkdir()
+    cap_out = captions.run(CaptionsConfig(format="json"), {"ingest": ingest},
+                           root / "captions", root / "scratch")
+    cap = Artifact("captions", "b" * 64, root / "captions", {"outputs": cap_out})
+
+    parts = {}
+    for seq in (38, 46):
+        g = zarr.open_group(str(root / "project" / "parts" / str(seq) / "radar.zarr"), mode="w")
+        rng_m, az = np.linspace(0, 60, 24), np.linspace(-60, 60, 20)
+        radar = np.random.default_rng(seq).normal(size=(4, 5, 24, 20)).astype(np.float32)
+        radar[:, 0, 5, 8] += 10  # a bright return
+        g.create_array("radar", data=radar)
+        g.create_array("frame_id", data=np.arange(4, dtype=np.int32))
+        g.create_array("range_m", data=rng_m)
+        g.create_array("azimuth_deg", data=az)
+        parts[str(seq)] = {}
+    project = Artifact("project", "c" * 64, root / "project", {"partitions": parts,
+                                                                "outputs": {}})
+
+    caps = [json.loads(x) for x in (root / "captions" / "captions.jsonl").read_text().split("\n")
+            if x]
+    test = [c for c in caps if c["split"] == "test"]
+    preds = [{"frame_id": c["frame_id"], "text": c["json"]} for c in test]
+    preds[1]["text"] = "```json\n" + test[1]["json"][:-25] + "\n```"   # truncated, fenced
+    preds[2]["text"] = "I cannot tell."                                 # a parse failure
+    (root / "decode").mkdir()
+    _write_jsonl(root / "decode" / "predictions.jsonl", preds)
+    _write_jsonl(root / "decode" / "predictions_zeros.jsonl", preds)   # radar ignored
+    _write_jsonl(root / "decode" / "predictions_noise.jsonl",
+                 [{**p, "text": '{"count":0,"objects":[]}'} for p in preds])
+    decode = Artifact("decode", "d" * 64, root / "decode", {"outputs": {
+        "format": "json", "n_frames": len(preds), "token_norm_projector": 42.0,
+        "token_norm_embedding": 0.7}})
+    return root, {"ingest": ingest, "project": project, "captions": cap, "decode": decode}
+
+
+def test_score_end_to_end(fixture, tmp_path):
+    root, inputs = fixture
+    outputs = score.run(ScoreConfig(bootstrap=200, qualitative_per_weather=1), inputs, tmp_path,
+                        root / "scratch")
+    assert {p.name for p in tmp_path.iterdir()} == {"scores.json", "report.md", "weather.png",
+                                                    "qualitative.png"}
+    s = json.loads((tmp_path / "scores.json").read_text())
+    assert set(s["overall"]) == KEYS and set(s["baselines"]["prior"]) == KEYS
+    assert s["overall"]["n_frames"] == 8
+    assert s["overall"]["parse_failure_rate"] == pytest.approx(1 / 8)
+    assert s["parse_status"] == {"ok": 6, "partial": 1, "failed": 1}
+    assert 0.5 < s["overall"]["f1"] < 1 and s["overall"]["hallucination"] == 0.0
+    assert s["overall"]["range_mae"] == 0.0 and s["overall"]["azimuth_mae"] == 0.0
+    assert set(s["per_weather"]) == {"fog", "heavy_snow"} and set(s["per_sequence"]) == {"38",
+                                                                                         "46"}
+    assert set(s["per_weather"]["fog"]) == KEYS
+    # the prior predicts the modal train caption, one sedan ahead at 10 m, for every frame
+    assert s["baselines"]["prior"]["n_frames"] == 8
+    prior = s["baselines"]["prior"]
+    assert prior["precision"] == 1.0 and prior["recall"] == pytest.approx(8 / 12)
+    assert prior["range_mae"] == pytest.approx((2 + 1 + 4 + 7) / 4)  # sedans at 8, 11, 14, 17 m
+    lo, hi = s["ci"]["overall"]["f1"]
+    assert lo <= s["overall"]["f1"] <= hi
+    assert s["swap_test"]["changed_fraction_zeros"] == 0.0
+    assert s["swap_test"]["changed_fraction_noise"] == 1.0 and s["swap_test"]["f1_noise"] == 0.0
+    assert s["token_norms"] == {"token_norm_projector": 42.0, "token_norm_embedding": 0.7}
+    assert outputs["n_frames"] == 8 and outputs["swap_changed_fraction"]["zeros"] == 0.0
+
+    report = (tmp_path / "report.md").read_text()
+    assert "| Class F1 |" in report and "| Hallucination |" in report
+    assert "CAPTIONS DO NOT DEPEND ON THE RADAR" in report
+    assert "| heavy_snow |" in report and "ratio: **60.00**" in report
+
+    from PIL import Image
+    for name in ("weather.png", "qualitative.png"):
+        with Image.open(tmp_path / name) as im:
+            assert im.width > 300 and im.height > 200
+
+
+def test_score_user_predictions_file(fixture, tmp_path):
+    root, inputs = fixture
+    user = tmp_path / "mine.jsonl"
+    _write_jsonl(user, [{"frame_id": "38/00001", "text": "There are no objects."}])
+    out = tmp_path / "out"
+    out.mkdir()
+    no_decode = {k: v for k, v in inputs.items() if k != "decode"}
+    score.run(ScoreConfig(predictions=str(user), format="prose", bootstrap=0,
+                          qualitative_per_weather=1), no_decode, out, root / "scratch")
+    s = json.loads((out / "scores.json").read_text())
+    assert s["overall"]["n_frames"] == 1 and s["overall"]["recall"] == 0.0
+    assert s["format"] == "prose" and "swap_test" not in s and "ci" not in s
+    assert "Not run" in (out / "report.md").read_text()
+
+
+def test_score_rejects_unknown_and_repeated_frames(fixture, tmp_path):
+    root, inputs = fixture
+    bad = tmp_path / "bad.jsonl"
+    _write_jsonl(bad, [{"frame_id": "38/00001", "text": ""}, {"frame_id": "99/1", "text": ""}])
+    cfg = ScoreConfig(predictions=str(bad), bootstrap=0)
+    with pytest.raises(InputError, match=r"bad\.jsonl:2: frame_id '99/1' is not in"):
+        score.run(cfg, inputs, tmp_path, root / "scratch")
+    _write_jsonl(bad, [{"frame_id": "38/00001", "text": ""}] * 2)
+    with pytest.raises(InputError, match=r"bad\.jsonl:2: frame_id '38/00001' appears twice"):
+        score.run(cfg, inputs, tmp_path, root / "scratch")
+
+
+def test_power_channels():
+    from stages.captioning.heatmap import power_channels
+    assert power_channels(["power", "v_mean", "v_peak", "range_m", "azimuth_deg"]) == [0]
+    assert power_channels([f"d{i}" for i in range(64)] + ["range_m", "azimuth_deg"]) == \
+        list(range(64))
+    assert power_channels([str(i) for i in range(66)]) == list(range(64))

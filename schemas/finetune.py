@@ -7,14 +7,25 @@ from .base import Outputs, Section
 
 
 class FinetuneConfig(Section):
-    encoder: Literal["radar", "camera"] = "radar"
+    encoder: Literal["radar", "camera"] = "radar"   # camera: the paper's unfrozen camera baseline
     lora_r: int = 16
-    epochs: int = 3
-    batch_size: int = 16
-    lr: float = 2e-4
+    lora_alpha: int | None = None       # None = 2 * lora_r (the paper gives the rank only)
+    lora_dropout: float = 0.0
+    epochs: int = 8                     # demo defaults (tiny LM, CPU); paper: override
+    batch_size: int = 16                # global batch (split over nproc ranks)
+    lr: float = 2e-3                    # decision 0084; a 3B model wants ~2e-4
+    warmup_frac: float = 0.05           # linear warmup, then cosine decay to 0
+    grad_clip: float = 1.0
+    gradient_checkpointing: bool = False  # paper profile: on, so the 3B model fits one GPU
+    checkpoint_steps: int = 50          # resumable checkpoint to scratch every N optimiser steps
+    camera_size: tuple[int, int] = (96, 192)  # (H, W) of the camera baseline's input image
     seed: int = 0
     nproc: int = 1
 
 
 class FinetuneOutputs(Outputs):
     metrics: dict[str, float]
+    format: str = "json"
+    encoder: str = "radar"
+    n_tokens: int = 16
+    trainable_params: dict[str, int] = {}

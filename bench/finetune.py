@@ -1,0 +1,122 @@
+"""Stage 2 throughput: training tokens/s and greedy decode captions/s.
+
+    python bench/finetune.py                 # demo-size LM on this CPU
+    python bench/finetune.py --paper-3b      # one timed training step at the exact
+                                             # Qwen2.5-VL-3B config, random weights (GPU)
+
+Random token ids stand in for captions (throughput does not depend on their content); the
+sequence layout, LoRA placement, projector and loss are the pipeline's own.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def build(args):
+    import torch
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    from stages.nn.projector import Projector
+    from stages.vlm.configs import qwen25_vl_3b_config, small_config
+    from stages.vlm.lora import add_lora
+
+    if args.paper_3b:
+        config, hidden = qwen25_vl_3b_config(), 2048
+        dtype = torch.bfloat16
+    else:
+        config, hidden = small_config(args.vocab, args.hidden, args.layers), args.hidden
+        dtype = torch.float32
+    dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    with dev:
+        model = Qwen2_5_VLForConditionalGeneration(config).to(dtype)
+    if args.paper_3b:
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    lm = add_lora(model, r=16)
+    projector = Projector(512, hidden).to(dev)
+    return lm, projector, dev, dtype
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--paper-3b", action="store_true")
+    p.add_argument("--hidden", type=int, default=128)
+    p.add_argument("--layers", type=int, default=4)
+    p.add_argument("--vocab", type=int, default=512)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--tokens", type=int, default=16, help="radar tokens per frame")
+    p.add_argument("--prompt", type=int, default=40, help="prompt ids besides the radar tokens")
+    p.add_argument("--caption", type=int, default=70, help="caption ids per frame")
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--decode-frames", type=int, default=64)
+    p.add_argument("--max-new-tokens", type=int, default=70)
+    p.add_argument("--threads", type=int, default=0)
+    args = p.parse_args()
+
+    import torch
+
+    from stages.vlm.generate import greedy
+    from stages.vlm.prompts import build_inputs
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    lm, projector, dev, dtype = build(args)
+    vocab = lm.get_input_embeddings().weight.shape[0]
+    pad, image_pad, eos = 0, 1, 2
+    prompt = torch.randint(3, vocab, (args.prompt,)).tolist()
+    prompt = prompt[:4] + [image_pad] * args.tokens + prompt[4:]
+    params = [q for q in [*lm.parameters(), *projector.parameters()] if q.requires_grad]
+    opt = torch.optim.AdamW(params, lr=1e-4)
+    autocast = torch.autocast(dev.type, dtype=dtype, enabled=dtype != torch.float32)
+    lm.train()
+
+    def step():
+        feats = torch.randn(args.batch, args.tokens, 512, device=dev)
+        targets = torch.randint(3, vocab, (args.batch, args.caption)).tolist()
+        with autocast:
+            batch = build_inputs(lm, prompt, projector(feats), targets, pad, image_pad)
+            loss = lm(**batch, use_cache=False).loss
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    step()  # warm-up (allocation, kernel selection)
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+        step()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    train_s = (time.perf_counter() - t0) / args.steps
+    result = {"device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu",
+              "threads": torch.get_num_threads(), "config": "qwen2.5-vl-3b" if args.paper_3b
+              else f"small(h={args.hidden}, layers={args.layers}, vocab={args.vocab})",
+              "batch": args.batch, "seq_len": len(prompt) + args.caption,
+              "train_step_s": train_s,
+              "train_tokens_per_s": args.batch * (len(prompt) + args.caption) / train_s}
+    if dev.type == "cuda":
+        result["peak_gpu_mem_gib"] = torch.cuda.max_memory_allocated() / 2**30
+
+    if not args.paper_3b:
+        lm.eval()
+        feats = torch.randn(args.decode_frames, args.tokens, 512, device=dev)
+        t0 = time.perf_counter()
+        n_tokens = 0
+        with torch.no_grad():
+            for s in range(0, args.decode_frames, args.batch):
+                b = build_inputs(lm, prompt, projector(feats[s:s + args.batch]), None, pad, image_pad)
+                # eos = -1: never stops early, so every caption is max_new_tokens long
+                rows = greedy(lm, b["inputs_embeds"], b["attention_mask"], args.max_new_tokens, -1)
+                n_tokens += sum(map(len, rows))
+        dec_s = time.perf_counter() - t0
+        result.update({"decode_captions_per_s": args.decode_frames / dec_s,
+                       "decode_tokens_per_s": n_tokens / dec_s,
+                       "max_new_tokens": args.max_new_tokens})
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

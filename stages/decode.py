@@ -1,0 +1,121 @@
+"""`decode`: batched greedy captions for the test split, and the paper's swap test.
+
+`predictions.jsonl` holds `{"frame_id", "text"}` per test frame. With `swap_test`, the encoder
+tokens are replaced by zeros (`predictions_zeros.jsonl`) and by Gaussian noise with the real
+tokens' mean and spread (`predictions_noise.jsonl`) before the projector: if the captions do not
+change, the model ignores the radar (the failure mode the paper's output LayerNorm fixes). The
+substitution is at the encoder output, after which the projector and its LayerNorm run as usual,
+so the swapped tokens keep the scale the VLM was trained on and only their content is gone.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.decode import DecodeConfig
+from schemas.vlm import VlmConfig
+from stages.common.progress import track
+
+
+def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+        vlm: VlmConfig) -> dict:
+    import torch
+
+    from stages.vlm.data import caption_format, read_captions, split
+
+    caps = inputs["captions"]
+    fmt = caption_format(caps)
+    test = split(read_captions(caps.file("captions.jsonl"), fmt), "test")
+    if not test:
+        raise ValueError(f"{caps.file('captions.jsonl')}: no test-split captions")
+    frame_ids = [r["frame_id"] for r in test]
+    captioner, tok, features = load_model_and_features(inputs, vlm, frame_ids, scratch)
+
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {"predictions.jsonl": features}
+    if cfg.swap_test:
+        g = torch.Generator().manual_seed(cfg.seed)
+        noise = torch.randn(features.shape, generator=g) * features.std() + features.mean()
+        runs["predictions_zeros.jsonl"] = torch.zeros_like(features)
+        runs["predictions_noise.jsonl"] = noise
+    norms = {}
+    for name, feats in runs.items():
+        tokens = project(captioner, feats, cfg.batch_size)
+        if name == "predictions.jsonl":
+            norms["token_norm_projector"] = float(tokens.float().norm(dim=-1).mean())
+        texts = generate(captioner, tok, tokens, cfg, name)
+        with open(out / name, "w", encoding="utf-8") as f:
+            for fid, text in zip(frame_ids, texts):
+                f.write(json.dumps({"frame_id": fid, "text": text}) + "\n")
+    emb = captioner.lm.get_input_embeddings().weight
+    norms["token_norm_embedding"] = float(emb.detach().float().norm(dim=-1).mean())
+    return {"format": fmt, "n_frames": len(frame_ids), **norms, "files": sorted(runs)}
+
+
+def load_model_and_features(inputs: Mapping[str, Artifact], vlm: VlmConfig,
+                            frame_ids: list[str], scratch: Path):
+    """The fine-tuned captioner (adapter checked complete) and the test frames' encoder tokens."""
+    import torch
+    from safetensors.torch import load_file
+
+    from stages.finetune import camera_records, device, encode_radar
+    from stages.nn.camera_encoder import CameraEncoder
+    from stages.nn.projector import Projector
+    from stages.training.checkpoint import load_align
+    from stages.vlm.captioner import RadarCaptioner
+    from stages.vlm.loading import load_vlm, vlm_dirs
+    from stages.vlm.lora import load_adapter
+
+    ft = inputs["finetune"]
+    ft_config = json.loads(ft.file("config.json").read_text())
+    model, tok = load_vlm(*vlm_dirs(vlm, inputs), dtype=vlm.dtype, hidden_size=vlm.hidden_size)
+    lm = load_adapter(model, str(ft.file("adapter")))
+    align_dir = inputs["align"].path
+    if ft_config["encoder"] == "radar":
+        _, projector, _ = load_align(align_dir)
+        features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors"))
+    else:
+        from stages.training.data import CameraFrames
+
+        norm = json.loads((align_dir / "config.json").read_text()).get(
+            "projector", {}).get("output_norm", "layernorm")
+        encoder = CameraEncoder()
+        encoder.load_state_dict(load_file(str(ft.file("encoder.safetensors"))))
+        encoder.eval()
+        projector = Projector(encoder.dim, vlm.hidden_size, norm)
+        cams = CameraFrames(camera_records(inputs["ingest"], frame_ids), ft_config["camera_size"])
+        with torch.no_grad():
+            features = torch.cat([encoder(torch.stack([cams[i] for i in range(s, min(s + 32, len(cams)))]))
+                                  for s in range(0, len(cams), 32)])
+    projector.load_state_dict(load_file(str(ft.file("projector.safetensors"))))
+    captioner = RadarCaptioner(lm, projector, tok, ft_config["format"], features.shape[1])
+    captioner.eval()
+    return captioner.to(device()), tok, features
+
+
+def _load(path: Path):
+    from safetensors.torch import load_file
+
+    return load_file(str(path))["tokens"]
+
+
+def project(captioner, features, batch_size: int):
+    import torch
+
+    dev = next(captioner.projector.parameters()).device
+    with torch.no_grad():
+        return torch.cat([captioner.projector(features[s:s + batch_size].to(dev))
+                          for s in range(0, len(features), batch_size)])
+
+
+def generate(captioner, tok, tokens, cfg: DecodeConfig, label: str) -> list[str]:
+    """Greedy captions in batches of `cfg.batch_size` (left-padded, KV cache)."""
+    texts = []
+    starts = range(0, len(tokens), cfg.batch_size)
+    for s in track(starts, f"decode: {label}", total=math.ceil(len(tokens) / cfg.batch_size)):
+        ids = captioner.generate(tokens[s:s + cfg.batch_size], cfg.max_new_tokens)
+        texts += [tok.decode(row, skip_special_tokens=True).strip() for row in ids]
+    return texts

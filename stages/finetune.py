@@ -1,0 +1,295 @@
+"""`finetune`: Stage 2 of the paper. The radar encoder is frozen; the projector (initialised from
+`align`) and rank-16 LoRA on the language layers' q_proj/k_proj are trained with cross-entropy on
+the caption tokens, the radar tokens sitting in the image slot of the schema prompt.
+
+Camera baseline (`encoder: camera`): a camera ResNet-18 trained end to end with a fresh projector,
+no Stage 1. Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
+gradients averaged over ranks after each backward.
+
+Because the radar encoder is frozen, its tokens are computed once per frame (cached in scratch)
+instead of once per epoch.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.finetune import FinetuneConfig
+from schemas.vlm import VlmConfig
+from stages.common.progress import track
+
+ENCODE_BATCH = 32
+
+
+def run(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+        vlm: VlmConfig) -> dict:
+    job = prepare_job(cfg, inputs, out, scratch, vlm)
+    if cfg.nproc > 1:
+        from stages.training.ddp import launch
+
+        job_path = scratch / "job.json"
+        job_path.write_text(json.dumps(job))
+        launch(cfg.nproc, "stages.finetune", [str(job_path)])
+        return json.loads((scratch / "result.json").read_text())
+    return train_job(job)
+
+
+def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+                vlm: VlmConfig) -> dict:
+    """Everything a training process needs, as JSON (it crosses into torchrun ranks): paths,
+    configs, train captions, and the frozen encoder's tokens computed once into scratch."""
+    from stages.vlm.data import caption_format, read_captions, split
+    from stages.vlm.loading import vlm_dirs
+
+    caps = inputs["captions"]
+    fmt = caption_format(caps)
+    train = split(read_captions(caps.file("captions.jsonl"), fmt), "train")
+    if not train:
+        raise ValueError(f"{caps.file('captions.jsonl')}: no train-split captions")
+    model_dir, tok_dir = vlm_dirs(vlm, inputs)
+    job = {"cfg": cfg.model_dump(mode="json"), "vlm": vlm.model_dump(mode="json"),
+           "model_dir": str(model_dir), "tokenizer_dir": str(tok_dir),
+           "align_dir": str(inputs["align"].path), "format": fmt,
+           "frame_ids": [r["frame_id"] for r in train], "captions": [r[fmt] for r in train],
+           "out": str(out), "scratch": str(scratch)}
+    if cfg.encoder == "radar":
+        job["features"] = str(encode_radar(inputs, job["frame_ids"], scratch / "features.safetensors"))
+    else:
+        job["camera_frames"] = camera_records(inputs["ingest"], job["frame_ids"])
+    scratch.mkdir(parents=True, exist_ok=True)
+    return job
+
+
+def encode_radar(inputs: Mapping[str, Artifact], frame_ids: list[str], cache: Path) -> Path:
+    """Frozen Stage 1 encoder tokens (N, T, 512) for `frame_ids`, computed once into `cache`."""
+    if cache.is_file():
+        return cache
+    import torch
+
+    from stages.training.checkpoint import load_align, save_tensors_atomic
+    from stages.training.data import RadarFrames, load_stats
+
+    encoder, _, _ = load_align(inputs["align"].path)
+    project = inputs["project"]
+    frames = RadarFrames(project.path, frame_ids, load_stats(project.file("stats.json")))
+    encoder.eval()
+    tokens = []
+    with torch.no_grad():
+        for start in track(range(0, len(frames), ENCODE_BATCH), "finetune: encoding radar",
+                           total=math.ceil(len(frames) / ENCODE_BATCH)):
+            x = torch.stack([frames[i] for i in range(start, min(start + ENCODE_BATCH, len(frames)))])
+            tokens.append(encoder(x))
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    save_tensors_atomic(cache, {"tokens": torch.cat(tokens)})
+    return cache
+
+
+def camera_records(ingest: Artifact, frame_ids: list[str]) -> list[dict]:
+    """ingest's frames.jsonl records (for their camera file) in `frame_ids` order."""
+    path = ingest.file("frames.jsonl")
+    wanted, found = set(frame_ids), {}
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if line.strip():
+                try:
+                    rec = json.loads(line)
+                    if rec["frame_id"] in wanted:
+                        found[rec["frame_id"]] = {"frame_id": rec["frame_id"],
+                                                  "files": {"camera": rec["files"]["camera"]}}
+                except (json.JSONDecodeError, KeyError, TypeError) as e:
+                    raise ValueError(f"{path}:{n}: bad frame record ({e})") from None
+    missing = [fid for fid in frame_ids if fid not in found]
+    if missing:
+        raise ValueError(f"{path}: no camera record for frame {missing[0]!r}")
+    return [found[fid] for fid in frame_ids]
+
+
+def build_captioner(job: dict, trainable: bool):
+    """The frozen VLM + LoRA + projector (+ camera encoder) of a job; fresh adapters when
+    `trainable`, else none attached (decode loads its own)."""
+    import torch
+
+    from stages.nn.camera_encoder import CameraEncoder
+    from stages.nn.projector import Projector
+    from stages.training.checkpoint import load_align
+    from stages.vlm.captioner import RadarCaptioner
+    from stages.vlm.loading import load_vlm
+    from stages.vlm.lora import add_lora
+
+    cfg, vlm = job["cfg"], job["vlm"]
+    model, tok = load_vlm(Path(job["model_dir"]), Path(job["tokenizer_dir"]), vlm["dtype"],
+                          vlm["hidden_size"])
+    if cfg.get("gradient_checkpointing"):
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    lm = add_lora(model, cfg["lora_r"], cfg["lora_alpha"], cfg["lora_dropout"]) if trainable else model
+    align_config = json.loads((Path(job["align_dir"]) / "config.json").read_text())
+    norm = align_config.get("projector", {}).get("output_norm", "layernorm")
+    if cfg["encoder"] == "radar":
+        _, projector, _ = load_align(Path(job["align_dir"]))   # Stage 1 init
+        encoder, n_tokens = None, int(projector_tokens(job))
+    else:
+        torch.manual_seed(cfg["seed"])
+        encoder = CameraEncoder()
+        projector = Projector(encoder.dim, vlm["hidden_size"], norm)
+        n_tokens = encoder.n_tokens
+    projector.requires_grad_(True)
+    captioner = RadarCaptioner(lm, projector, tok, job["format"], n_tokens, encoder)
+    return captioner.to(device()), tok
+
+
+def device():
+    """The first GPU when there is one (paper profile), else the CPU. Under torchrun each rank
+    takes the GPU of its LOCAL_RANK."""
+    import os
+
+    import torch
+
+    if torch.cuda.is_available():
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
+
+
+def projector_tokens(job: dict) -> int:
+    from safetensors import safe_open
+
+    with safe_open(job["features"], framework="pt") as f:
+        return f.get_slice("tokens").get_shape()[1]
+
+
+def train_job(job: dict) -> dict:
+    """Train one job (in every rank under torchrun); rank 0 publishes the weights into `out`."""
+    import torch
+
+    from stages.training import ddp
+    from stages.training.checkpoint import load_checkpoint, save_checkpoint, write_json_atomic
+    from stages.training.seed import seed_everything
+    from stages.vlm.checkpoint import restore_trainable_state, save_weights, trainable_state
+    from stages.vlm.lora import trainable_parameters
+    from stages.vlm.prompts import target_ids
+
+    cfg = FinetuneConfig(**job["cfg"])
+    ctx = ddp.init_from_env()
+    seed_everything(cfg.seed)
+    captioner, tok = build_captioner(job, trainable=True)
+    if ctx.world > 1 and captioner.encoder is not None:
+        ddp.convert_batchnorm(captioner.encoder)
+    if cfg.encoder == "radar":
+        from safetensors.torch import load_file
+
+        feats = load_file(job["features"])["tokens"]
+        get = lambda idx: feats[idx]  # noqa: E731
+    else:
+        from stages.training.data import CameraFrames
+
+        cams = CameraFrames(job["camera_frames"], cfg.camera_size)
+        get = lambda idx: torch.stack([cams[i] for i in idx])  # noqa: E731
+    targets = [target_ids(tok, c) for c in job["captions"]]
+    params = [p for p in captioner.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0)
+
+    n = len(targets)
+    per_epoch = math.ceil(n / cfg.batch_size)
+    total = cfg.epochs * per_epoch
+    warmup = max(1, int(cfg.warmup_frac * total))
+    ckpt_dir = Path(job["scratch"]) / "ckpt"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    start, losses, resumed = 0, [], 0
+    found = load_checkpoint(ckpt_dir)
+    if found is not None:
+        tensors, meta = found
+        restore_trainable_state(captioner, {k[6:]: v for k, v in tensors.items()
+                                            if k.startswith("model.")}, str(ckpt_dir))
+        _restore_optimizer(opt, tensors)
+        start, losses, resumed = meta["step"], meta["losses"], meta["step"]
+
+    captioner.train()  # frozen weights stay frozen; train mode enables gradient checkpointing
+    autocast = _autocast(job["vlm"]["dtype"])
+    dev = device()
+    tokens_seen, t0 = 0, time.perf_counter()
+    steps = range(start, total)
+    for step in (track(steps, "finetune: Stage 2", total=len(steps)) if ctx.is_main else steps):
+        epoch, i = divmod(step, per_epoch)
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed * 1000 + epoch))
+        idx = order[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist()[ctx.rank::ctx.world]
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * min((step + 1) / warmup,
+                                   0.5 * (1 + math.cos(math.pi * step / total)))
+        with autocast:
+            loss = captioner(get(idx).to(dev), [targets[j] for j in idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        ddp.average_gradients(params, ctx)
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        opt.step()
+        losses.append(loss.item())
+        tokens_seen += sum(len(captioner.prompt) + len(targets[j]) for j in idx)
+        if ctx.is_main and ((step + 1) % cfg.checkpoint_steps == 0 or step + 1 == total):
+            state = {f"model.{k}": v for k, v in trainable_state(captioner).items()}
+            state.update(_optimizer_tensors(opt))
+            save_checkpoint(ckpt_dir, step + 1, state, {"losses": losses})
+    seconds = time.perf_counter() - t0
+
+    result = None
+    if ctx.is_main:
+        out = Path(job["out"])
+        save_weights(captioner, out)
+        counts = {"lora": sum(p.numel() for n_, p in captioner.named_parameters()
+                              if p.requires_grad and "lora_" in n_),
+                  "projector": sum(p.numel() for p in captioner.projector.parameters()),
+                  "total": trainable_parameters(captioner)}
+        write_json_atomic(out / "config.json", {
+            "encoder": cfg.encoder, "format": job["format"], "n_tokens": captioner_tokens(captioner), "hidden_size": job["vlm"]["hidden_size"],
+            "lora_r": cfg.lora_r, "camera_size": list(cfg.camera_size),
+            "trainable_params": counts})
+        k = max(1, len(losses) // 10)
+        result = {"metrics": {"loss_first": sum(losses[:k]) / k, "loss_final": sum(losses[-k:]) / k,
+                              "steps": float(total), "resumed_from_step": float(resumed),
+                              "train_tokens_per_s": tokens_seen * ctx.world / max(seconds, 1e-9),
+                              "seconds": seconds},
+                  "format": job["format"], "encoder": cfg.encoder,
+                  "n_tokens": captioner_tokens(captioner), "trainable_params": counts}
+        write_json_atomic(Path(job["scratch"]) / "result.json", result)
+    ddp.barrier(ctx)
+    ddp.shutdown()
+    return result
+
+
+def captioner_tokens(captioner) -> int:
+    return captioner.prompt.count(captioner.image_pad_id)
+
+
+def _optimizer_tensors(opt) -> dict:
+    return {f"optim.{idx}.{name}": t for idx, s in opt.state_dict()["state"].items()
+            for name, t in s.items()}
+
+
+def _restore_optimizer(opt, tensors: dict) -> None:
+    sd = opt.state_dict()
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        if key.startswith("optim."):
+            _, idx, name = key.split(".", 2)
+            state.setdefault(int(idx), {})[name] = value
+    sd["state"] = state
+    opt.load_state_dict(sd)
+
+
+def _autocast(dtype: str):
+    """bf16/fp16 autocast for a half-precision VLM (paper profile); a no-op in float32."""
+    import contextlib
+
+    import torch
+
+    if dtype == "float32":
+        return contextlib.nullcontext()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.autocast(device, dtype=getattr(torch, dtype))
+
+
+if __name__ == "__main__":  # one torchrun rank (or a resumable single process): the job file
+    train_job(json.loads(Path(sys.argv[1]).read_text()))

@@ -1,0 +1,46 @@
+"""The Stage 2 network: encoder tokens → projector → prepended to the schema prompt of a frozen
+Qwen2.5-VL carrying LoRA adapters. One module so DDP wraps everything trainable at once."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .generate import greedy
+from .prompts import build_inputs, prompt_ids
+
+
+class RadarCaptioner(nn.Module):
+    """`lm` is the (peft-wrapped) VLM; `encoder` is set only when it is trained end to end
+    (camera baseline); a frozen radar encoder runs once beforehand and its tokens come in."""
+
+    def __init__(self, lm: nn.Module, projector: nn.Module, tokenizer, fmt: str, n_tokens: int,
+                 encoder: nn.Module | None = None) -> None:
+        super().__init__()
+        self.lm = lm
+        self.projector = projector
+        self.encoder = encoder
+        self.prompt = prompt_ids(tokenizer, fmt, n_tokens)
+        self.pad_id = int(tokenizer.pad_token_id)
+        self.eos_id = int(tokenizer.eos_token_id)
+        self.image_pad_id = int(tokenizer.convert_tokens_to_ids("<|image_pad|>"))
+
+    def tokens(self, features: Tensor) -> Tensor:
+        """Projected radar tokens (B, T, H) from encoder tokens, or from images when the encoder
+        is part of the model."""
+        if self.encoder is not None:
+            features = self.encoder(features)
+        return self.projector(features)
+
+    def forward(self, features: Tensor, targets: list[list[int]]) -> Tensor:
+        """Mean cross-entropy over the caption tokens of the batch."""
+        batch = build_inputs(self.lm, self.prompt, self.tokens(features), targets, self.pad_id,
+                             self.image_pad_id)
+        return self.lm(**batch, use_cache=False).loss
+
+    @torch.no_grad()
+    def generate(self, radar_tokens: Tensor, max_new_tokens: int) -> list[list[int]]:
+        """Greedy captions (token ids) for already projected radar tokens (B, T, H)."""
+        batch = build_inputs(self.lm, self.prompt, radar_tokens, None, self.pad_id,
+                             self.image_pad_id)
+        return greedy(self.lm, batch["inputs_embeds"], batch["attention_mask"], max_new_tokens,
+                      self.eos_id)

@@ -1,0 +1,79 @@
+"""The Stage 2 sequence layout: a ChatML user turn whose image slot holds the radar tokens,
+followed by the schema prompt, then the caption as the assistant turn.
+
+    <|im_start|>user\n<|vision_start|> [radar token x N] <|vision_end|>{schema prompt}<|im_end|>\n
+    <|im_start|>assistant\n{caption}<|im_end|>
+
+The radar tokens go where Qwen2.5-VL puts image tokens: N `<|image_pad|>` ids are embedded and
+then overwritten by the projected radar tokens (Qwen's own masked_scatter mechanism)."""
+from __future__ import annotations
+
+from .tokenizer import IMAGE_PAD, VISION_END, VISION_START
+
+SCHEMA_PROMPTS = {
+    "json": 'List the objects the radar sees, closest first, as JSON: '
+            '{"objects":[{"class","azimuth_deg","range_m"}]}.',
+    "prose": "Describe the objects the radar sees, closest first: how many, then each "
+             "object's class, bearing and range in metres.",
+}
+
+
+def prompt_text(tokenizer, fmt: str) -> str:
+    if fmt not in SCHEMA_PROMPTS:
+        raise ValueError(f"caption format {fmt!r}: expected one of {sorted(SCHEMA_PROMPTS)}")
+    content = VISION_START + IMAGE_PAD + VISION_END + SCHEMA_PROMPTS[fmt]
+    return tokenizer.apply_chat_template([{"role": "user", "content": content}], tokenize=False,
+                                         add_generation_prompt=True)
+
+
+def prompt_ids(tokenizer, fmt: str, n_tokens: int) -> list[int]:
+    """Token ids of the prompt, with the single image pad expanded to `n_tokens` pads."""
+    ids = tokenizer(prompt_text(tokenizer, fmt), add_special_tokens=False)["input_ids"]
+    pad = tokenizer.convert_tokens_to_ids(IMAGE_PAD)
+    if ids.count(pad) != 1:
+        raise ValueError(f"prompt must hold exactly one {IMAGE_PAD}, got {ids.count(pad)}")
+    i = ids.index(pad)
+    return ids[:i] + [pad] * n_tokens + ids[i + 1:]
+
+
+def target_ids(tokenizer, caption: str) -> list[int]:
+    """The assistant turn's supervised ids: the caption and the end-of-turn token that stops
+    generation."""
+    return tokenizer(caption, add_special_tokens=False)["input_ids"] + [tokenizer.eos_token_id]
+
+
+def build_inputs(model, prompt: list[int], radar, targets: list[list[int]] | None, pad_id: int,
+                 image_pad_id: int):
+    """Left-padded `inputs_embeds`, attention mask, position ids and labels for a batch.
+
+    radar: (B, N, H) projected tokens, N = number of image pads in `prompt`. Labels are -100
+    everywhere except the target ids (loss on caption tokens only)."""
+    import torch
+
+    b = radar.shape[0]
+    targets = targets if targets is not None else [[] for _ in range(b)]
+    seqs = [prompt + t for t in targets]
+    length = max(len(s) for s in seqs)
+    ids = torch.full((b, length), pad_id, dtype=torch.long)
+    mask = torch.zeros((b, length), dtype=torch.long)
+    labels = torch.full((b, length), -100, dtype=torch.long)
+    for i, (s, t) in enumerate(zip(seqs, targets)):
+        start = length - len(s)
+        ids[i, start:] = torch.tensor(s)
+        mask[i, start:] = 1
+        if t:
+            labels[i, length - len(t):] = torch.tensor(t)
+    embed = model.get_input_embeddings()
+    device = embed.weight.device
+    ids, mask, labels = ids.to(device), mask.to(device), labels.to(device)
+    embeds = embed(ids)
+    slot = (ids == image_pad_id).unsqueeze(-1).expand_as(embeds)
+    embeds = embeds.masked_scatter(slot, radar.to(embeds.dtype).reshape(-1))
+    return {"inputs_embeds": embeds, "attention_mask": mask, "position_ids": positions(mask),
+            "labels": labels}
+
+
+def positions(mask):
+    """Text positions that skip left padding (Qwen2.5-VL expands 2-D ids to its 3 mrope axes;
+    with no image grid all three axes are the text position, as for a text-only prompt)."""
+    return (mask.long().cumsum(-1) - 1).clamp(min=0)

@@ -1,0 +1,123 @@
+"""finetune -> decode through the stage functions, checkpoint completeness, and resume after a
+real kill."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from artifacts.view import Artifact
+from schemas.decode import DecodeConfig
+from schemas.finetune import FinetuneConfig
+from schemas.vlm import VlmConfig
+
+VLM = VlmConfig(hidden_size=64)
+ROOT = Path(__file__).resolve().parents[3]
+
+
+@pytest.fixture(scope="module")
+def stage_inputs(tiny_vlm):
+    from stage2_synth import align_artifact, encoder_tokens, write_features
+
+    root, cap, records, lm = tiny_vlm
+    align = align_artifact(root / "align", 64)
+    feats = encoder_tokens(records, n_tokens=4)
+    train = [i for i, r in enumerate(records) if r["split"] == "train"]
+    test = [i for i, r in enumerate(records) if r["split"] == "test"]
+    write_features(root / "ft_scratch" / "features.safetensors", feats[train])
+    write_features(root / "dec_scratch" / "features-test.safetensors", feats[test])
+    return root, {"captions": cap, "lm_prior": lm, "align": align}, records
+
+
+def _cfg(**kw):
+    return FinetuneConfig(**{"epochs": 2, "batch_size": 8, "lr": 3e-3, "lora_r": 4, **kw})
+
+
+def test_finetune_then_decode(stage_inputs):
+    from stages import decode, finetune
+
+    root, inputs, records = stage_inputs
+    out = finetune.run(_cfg(), inputs, root / "ft", root / "ft_scratch", vlm=VLM)
+    assert out["metrics"]["loss_final"] < out["metrics"]["loss_first"]
+    assert out["trainable_params"]["lora"] == 2 * (4 * 64 + 64 * 4 + 4 * 64 + 32 * 4)
+    assert {p.name for p in (root / "ft").iterdir()} == {"adapter", "projector.safetensors",
+                                                         "config.json"}
+    assert (root / "ft" / "adapter" / "adapter_model.safetensors").is_file()
+
+    inputs = {**inputs, "finetune": Artifact("finetune", "f" * 64, root / "ft", {"outputs": out})}
+    dec = decode.run(DecodeConfig(max_new_tokens=40, batch_size=6), inputs, root / "dec",
+                     root / "dec_scratch", vlm=VLM)
+    test_ids = [r["frame_id"] for r in records if r["split"] == "test"]
+    assert dec["n_frames"] == len(test_ids) and dec["format"] == "json"
+    assert dec["token_norm_projector"] > 0 and dec["token_norm_embedding"] > 0
+    for name in ("predictions.jsonl", "predictions_zeros.jsonl", "predictions_noise.jsonl"):
+        rows = [json.loads(line) for line in open(root / "dec" / name)]
+        assert [r["frame_id"] for r in rows] == test_ids
+        assert all(isinstance(r["text"], str) for r in rows)
+
+
+def test_adapter_with_missing_key_is_refused(stage_inputs, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from stages import finetune
+    from stages.vlm.loading import load_vlm
+    from stages.vlm.lora import load_adapter
+
+    root, inputs, _ = stage_inputs
+    if not (root / "ft" / "adapter").is_dir():
+        finetune.run(_cfg(), inputs, root / "ft", root / "ft_scratch", vlm=VLM)
+    broken = tmp_path / "adapter"
+    broken.mkdir()
+    (broken / "adapter_config.json").write_text((root / "ft/adapter/adapter_config.json").read_text())
+    tensors = load_file(str(root / "ft/adapter/adapter_model.safetensors"))
+    dropped = sorted(tensors)[0]
+    save_file({k: v for k, v in tensors.items() if k != dropped}, str(broken / "adapter_model.safetensors"))
+    model, _ = load_vlm(inputs["lm_prior"].file("model"), inputs["lm_prior"].file("tokenizer"))
+    with pytest.raises(ValueError, match="missing 1 LoRA keys"):
+        load_adapter(model, str(broken))
+    model, _ = load_vlm(inputs["lm_prior"].file("model"), inputs["lm_prior"].file("tokenizer"))
+    assert load_adapter(model, str(root / "ft" / "adapter")) is not None
+
+
+def test_resume_after_kill_matches_uninterrupted_run(stage_inputs):
+    from safetensors.torch import load_file
+
+    from stages import finetune
+
+    root, inputs, _ = stage_inputs
+    cfg = _cfg(epochs=3, checkpoint_steps=2)
+    scratch = root / "kill_scratch"
+    scratch.mkdir()
+    os.link(root / "ft_scratch" / "features.safetensors", scratch / "features.safetensors")
+    job = finetune.prepare_job(cfg, inputs, root / "ft_killed", scratch, VLM)
+    (scratch / "job.json").write_text(json.dumps(job))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "PIPELINE_PROGRESS": "0"}
+    proc = subprocess.Popen([sys.executable, "-m", "stages.finetune", str(scratch / "job.json")],
+                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    manifest = scratch / "ckpt" / "checkpoint.json"
+    deadline = time.time() + 90
+    while time.time() < deadline and proc.poll() is None:
+        if manifest.exists() and json.loads(manifest.read_text())["step"] >= 2:
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    killed_at = json.loads(manifest.read_text())["step"]
+    assert 2 <= killed_at < 18, "the run should be killed mid-training"
+
+    resumed = finetune.train_job(job)
+    assert resumed["metrics"]["resumed_from_step"] == killed_at
+    # an uninterrupted run over the same job gives the same weights
+    scratch2 = root / "straight_scratch"
+    scratch2.mkdir()
+    job2 = {**job, "out": str(root / "ft_straight"), "scratch": str(scratch2)}
+    finetune.train_job(job2)
+    a = load_file(str(root / "ft_killed" / "projector.safetensors"))
+    b = load_file(str(root / "ft_straight" / "projector.safetensors"))
+    assert all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)

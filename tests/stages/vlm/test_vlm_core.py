@@ -1,0 +1,149 @@
+"""Stage 2 building blocks: 3B accounting on the meta device, loading, tokenizer, LoRA placement,
+label masking, batched decoding."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from schemas.vlm import VlmConfig
+
+
+def test_qwen25_vl_3b_lora_and_projector_counts():
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    from stages.nn.projector import Projector
+    from stages.vlm.configs import qwen25_vl_3b_config
+    from stages.vlm.lora import add_lora, trainable_parameters
+
+    cfg = qwen25_vl_3b_config()
+    text = cfg.text_config
+    assert (text.hidden_size, text.num_hidden_layers, text.num_attention_heads,
+            text.num_key_value_heads, text.intermediate_size, text.vocab_size) == \
+        (2048, 36, 16, 2, 11008, 151936)
+    with torch.device("meta"):
+        model = Qwen2_5_VLForConditionalGeneration(cfg)
+        lm = add_lora(model, r=16)
+        projector = Projector(512, 2048, "layernorm")
+    assert trainable_parameters(lm) == 3_686_400
+    assert sum(p.numel() for p in projector.parameters()) == 5_251_072
+    trained = {n for n, p in lm.named_parameters() if p.requires_grad}
+    assert all(".language_model.layers." in n and ("q_proj" in n or "k_proj" in n) for n in trained)
+    assert not any("visual" in n for n in trained)
+    assert len(trained) == 36 * 2 * 2  # 36 layers x {q, k} x {A, B}
+
+
+def test_tokenizer_splits_digits_and_renders_chat(tiny_vlm):
+    from stages.vlm.loading import load_vlm
+
+    _, _, _, art = tiny_vlm
+    _, tok = load_vlm(art.file("model"), art.file("tokenizer"))
+    pieces = tok.tokenize('"range_m":135')
+    assert [p for p in pieces if any(c.isdigit() for c in p)] == ["1", "3", "5"]
+    text = tok.apply_chat_template([{"role": "user", "content": "hi"}], tokenize=False,
+                                   add_generation_prompt=True)
+    assert text == "<|im_start|>user\nhi<|im_end|>\n<|im_start|>assistant\n"
+    assert tok.decode(tok("sedan at 13 m")["input_ids"]) == "sedan at 13 m"
+
+
+def test_local_dir_loading_is_offline_and_frozen(tiny_vlm, monkeypatch):
+    from stages.vlm.loading import load_vlm, vlm_dirs
+
+    _, _, _, art = tiny_vlm
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    model_dir, tok_dir = vlm_dirs(VlmConfig(hidden_size=64), {"lm_prior": art})
+    model, tok = load_vlm(model_dir, tok_dir, hidden_size=64)
+    assert type(model).__name__ == "Qwen2_5_VLForConditionalGeneration"
+    assert not any(p.requires_grad for p in model.parameters()) and not model.training
+    assert (model_dir / "model.safetensors").is_file()
+    with pytest.raises(ValueError, match="hidden_size=128"):
+        load_vlm(model_dir, tok_dir, hidden_size=128)
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        vlm_dirs(VlmConfig(path=str(model_dir.parent / "nowhere")), {})
+
+
+def _captioner(art, r=4, seed=0):
+    from stages.nn.projector import Projector
+    from stages.vlm.captioner import RadarCaptioner
+    from stages.vlm.loading import load_vlm
+    from stages.vlm.lora import add_lora
+
+    torch.manual_seed(seed)
+    model, tok = load_vlm(art.file("model"), art.file("tokenizer"))
+    lm = add_lora(model, r=r)
+    return RadarCaptioner(lm, Projector(512, 64), tok, "json", 4), tok
+
+
+def test_lora_only_on_language_q_k(tiny_vlm):
+    cap, _ = _captioner(tiny_vlm[3])
+    lora_modules = {n.rsplit(".lora_", 1)[0] for n, p in cap.lm.named_parameters()
+                    if p.requires_grad}
+    assert lora_modules == {f"base_model.model.model.language_model.layers.{i}.self_attn.{m}"
+                            for i in range(2) for m in ("q_proj", "k_proj")}
+    frozen = [n for n, p in cap.lm.named_parameters() if not p.requires_grad]
+    assert any("visual" in n for n in frozen) and any("v_proj" in n for n in frozen)
+
+
+def test_labels_cover_caption_tokens_only(tiny_vlm):
+    from stages.vlm.prompts import build_inputs, target_ids
+
+    cap, tok = _captioner(tiny_vlm[3])
+    targets = [target_ids(tok, '{"objects":[]}'), target_ids(tok, "x")]
+    radar = torch.randn(2, 4, 64)
+    b = build_inputs(cap.lm, cap.prompt, radar, targets, cap.pad_id, cap.image_pad_id)
+    for i, t in enumerate(targets):
+        supervised = b["labels"][i][b["labels"][i] != -100].tolist()
+        assert supervised == t and t[-1] == tok.eos_token_id
+        # the prompt and radar slots are present, unsupervised and attended
+        assert int(b["attention_mask"][i].sum()) == len(cap.prompt) + len(t)
+    # radar tokens land in the image slot, left padding is masked, positions skip padding
+    slot = b["inputs_embeds"][1][b["attention_mask"][1].bool()][cap.prompt.index(cap.image_pad_id):][:4]
+    assert torch.allclose(slot, radar[1])
+    assert b["attention_mask"][1, 0] == 0 and b["position_ids"][1][b["attention_mask"][1].bool()][0] == 0
+
+
+def test_finetune_step_decreases_loss(tiny_vlm):
+    from stages.vlm.prompts import target_ids
+
+    cap, tok = _captioner(tiny_vlm[3])
+    _, _, records, _ = tiny_vlm
+    targets = [target_ids(tok, r["json"]) for r in records[:8]]
+    feats = torch.randn(8, 4, 512)
+    params = [p for p in cap.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=3e-3)
+    first = None
+    for _ in range(8):
+        loss = cap(feats, targets)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = first if first is not None else loss.item()
+    assert cap(feats, targets).item() < first
+
+
+def test_batched_greedy_equals_unbatched(tiny_vlm):
+    """Rows of different lengths (left padding) decode exactly as they do alone."""
+    from stages.vlm.generate import greedy
+    from stages.vlm.prompts import build_inputs, target_ids
+
+    cap, tok = _captioner(tiny_vlm[3])
+    with torch.no_grad():  # make the adapters non-trivial (B is zero-initialised)
+        for n, p in cap.lm.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.05)
+    cap.eval()
+    records = tiny_vlm[2]
+    # teacher-forced caption beginnings of different lengths extend the prompts unequally
+    heads = [target_ids(tok, r["json"])[:k] for r, k in zip(records, (3, 9, 1, 6, 14))]
+    radar = cap.projector(torch.randn(5, 4, 512))
+
+    def run(rows):
+        b = build_inputs(cap.lm, cap.prompt, radar[rows], [heads[i] for i in rows], cap.pad_id,
+                         cap.image_pad_id)
+        return greedy(cap.lm, b["inputs_embeds"], b["attention_mask"], 12, cap.eos_id)
+
+    with torch.no_grad():
+        batched = run(list(range(5)))
+        single = [run([i])[0] for i in range(5)]
+    assert batched == single
+    assert all(len(r) <= 12 for r in batched)
+    assert len({tuple(r) for r in batched}) > 1

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from .base import Outputs, Section
 
@@ -17,13 +17,38 @@ class SplitConfig(Section):
     val: list[int] = Field(default_factory=lambda: list(PAPER_VAL))
     test: list[int] = Field(default_factory=lambda: list(PAPER_TEST))
 
+    @model_validator(mode="after")
+    def _disjoint(self) -> "SplitConfig":
+        seen: dict[int, str] = {}
+        for split in ("train", "val", "test"):
+            for seq in getattr(self, split):
+                if seq in seen:
+                    raise ValueError(f"sequence {seq} is in both split.{seen[seq]} "
+                                     f"and split.{split}")
+                seen[seq] = split
+        return self
+
+    def of(self, seq: int) -> str | None:
+        for split in ("train", "val", "test"):
+            if seq in getattr(self, split):
+                return split
+        return None
+
 
 class IngestConfig(Section):
     source: Literal["sim", "kradar"] = "sim"
     roots: list[str] = Field(default_factory=list)  # K-RADAR root folders (source: kradar)
     split: SplitConfig = Field(default_factory=SplitConfig)
     on_bad_frame: Literal["quarantine", "fail"] = "quarantine"
+    # Tesseract geometry to expect; None: the simulate artifact's (sim) or "full" (kradar).
+    geometry: Literal["full", "demo", "test"] | None = None
+    dz_m: float = 0.7  # radar above LiDAR; not in the calibration file (DPFT uses 0)
 
 
 class IngestOutputs(Outputs):
     n_frames: int
+    geometry: str
+    n_quarantined: int
+    splits: dict[str, int]          # frames per split
+    sequences: list[int]            # sequences indexed
+    missing_sequences: list[int]    # in the split config but in no root

@@ -3,14 +3,22 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from .base import Outputs, Section
 
 
 class ProjectConfig(Section):
-    channels: Literal[5, 66] = 5
+    channels: Literal[5, 66] = 5    # 66 = 64 Doppler bins + range + azimuth (full geometry)
     scheduler: str = "threads"  # threads | processes | tcp://host:port (dask.distributed)
-    workers: int = 2
+    workers: int = Field(2, ge=1)
+    inflater: Literal["libdeflate", "isal"] = "libdeflate"
+    on_bad_frame: Literal["fail", "nan"] = "fail"  # nan: write NaNs, list it in bad_frames
 
 
 class ProjectOutputs(Outputs):
     channels: list[str]
+    shape: list[int]                # (channel, range, azimuth) of one frame
+    geometry: str
+    n_frames: int
+    bad_frames: list[dict]          # {"frame_id", "file", "reason"} (on_bad_frame: nan)

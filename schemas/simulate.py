@@ -3,16 +3,21 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from .base import Outputs, Section
 
 
 class SimulateConfig(Section):
     geometry: Literal["full", "demo", "test"] = "demo"
-    frames_per_sequence: int = 40
+    frames_per_sequence: int = Field(40, ge=1)
     sequences: list[int] | None = None  # None: the paper's 19 (Table II)
     seed: int = 0
+    label_version: Literal["v1.0", "v1.0-short", "v1.1", "v2.0", "v2.0-oneline", "v2.1"] = "v1.0"
+    workers: int = Field(2, ge=1)  # parallel processes (sequences); the files do not depend on it
 
 
 class SimulateOutputs(Outputs):
     sequences: list[int]
     n_frames: int
+    geometry: str

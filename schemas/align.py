@@ -7,14 +7,27 @@ from .base import Outputs, Section
 
 
 class AlignConfig(Section):
-    pool: Literal["avg", "xattn"] = "avg"
+    pool: Literal["avg", "xattn"] = "avg"  # avg: teacher.grid tokens; xattn: one query per token
     output_norm: Literal["layernorm", "none"] = "layernorm"
     epochs: int = 4
     batch_size: int = 16
     lr: float = 1e-3
+    weight_decay: float = 0.01
+    warmup_frac: float = 0.05      # linear warm-up share of all steps, then cosine decay to 0
     seed: int = 0
-    nproc: int = 1
+    nproc: int = 1                 # > 1: data-parallel under torchrun (gloo on CPU)
+    workers: int = 0               # DataLoader worker processes per training process
+    checkpoint_every: int = 50     # steps between checkpoints in scratch (and every epoch end)
+    fov_max_range_m: float = 80.0  # field of view for the probes' object counts (design §5)
+    fov_max_abs_azimuth_deg: float = 53.0
 
 
 class AlignOutputs(Outputs):
-    metrics: dict[str, float]
+    # val_loss_initial, val_loss_final, val_loss_mean_baseline, probe_count_rmse,
+    # probe_count_rmse_mean_baseline, probe_bus_truck_acc, token_norm_projector,
+    # token_norm_embedding (null without a VLM directory), and a few more
+    metrics: dict[str, float | None]
+    channels: int
+    n_tokens: int
+    hidden_size: int
+    steps: int

@@ -1,0 +1,424 @@
+"""`align` stage: Stage 1 — regress frozen SigLIP tokens from radar (paper §III-E).
+
+Radar encoder → projector → alignment head, trained so that the head's outputs match the
+teacher's pooled SigLIP tokens of the same frame under MSE + (1 − cosine), with AdamW and a
+linear-warm-up cosine schedule. Deterministic on CPU for a given seed.
+
+Crash safety: checkpoints (safetensors + JSON manifest, `stages.training.checkpoint`) go to
+`scratch/` every `checkpoint_every` steps and at every epoch end; the epoch order is a function
+of (seed, epoch) only, so a resumed run skips the batches already done and continues exactly
+where it stopped. Data parallel: with `nproc > 1`, `run` starts `torchrun -m stages.align
+<job.json>`; every rank takes a strided share of each global batch and gradients are averaged
+(`stages.training.ddp`), so N processes follow the 1-process trajectory on the same global batch.
+
+After training, `run` computes the diagnostics in `outputs.metrics` from the final weights:
+validation loss (initial, final, predict-the-mean-target baseline), linear probes on frozen
+pooled 512-d features (object count RMSE, bus/truck presence accuracy, each with its trivial
+baseline) and the token-norm report (projector outputs vs. the VLM's input-embedding rows).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.align import AlignConfig
+from schemas.vlm import VlmConfig
+from stages.common.progress import track
+from stages.training.frames import BUS_OR_TRUCK, fov_objects, read_frames
+
+SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.data)
+
+
+# ----------------------------------------------------------------------------- the job plan
+def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
+         vlm: VlmConfig) -> dict:
+    """Everything training needs, as JSON (torchrun workers read it from `scratch/job.json`)."""
+    import zarr
+
+    from stages.training.data import load_stats
+
+    frames = read_frames(inputs["ingest"].file("frames.jsonl"))
+    project, teacher = inputs["project"], inputs["teacher"]
+
+    def ids_in(art: Artifact, store: str) -> set[str]:
+        ids: set[str] = set()
+        for seq in art.parts:
+            group = zarr.open_group(str(art.part(seq) / store), mode="r")
+            ids.update(str(x) for x in group["frame_id"][:])
+        return ids
+
+    available = ids_in(project, "radar.zarr") & ids_in(teacher, "teacher.zarr")
+    split_ids = {s: [r["frame_id"] for r in frames if r["split"] == s and r["frame_id"] in available]
+                 for s in ("train", "val")}
+    for split, ids in split_ids.items():
+        if not ids:
+            raise ValueError(f"align: no {split} frames present in both the project and the "
+                             f"teacher artifacts (check ingest.split and teacher.splits)")
+    missing = sum(r["split"] in ("train", "val") for r in frames) - sum(map(len, split_ids.values()))
+    if missing:
+        print(f"align: {missing} train/val frames lack radar or teacher data; skipped",
+              file=sys.stderr)
+
+    stats = load_stats(project.file("stats.json"))
+    t_out = teacher.outputs
+    try:
+        grid, n_tokens, teacher_dim = list(t_out["grid"]), int(t_out["n_tokens"]), int(t_out["dim"])
+    except KeyError as e:
+        raise ValueError(f"teacher artifact {teacher.key[:12]}: outputs lack {e}") from e
+    if cfg.pool == "avg" and grid[0] * grid[1] != n_tokens:
+        raise ValueError(f"teacher grid {grid} does not give its {n_tokens} tokens")
+    first = zarr.open_group(str(project.part(project.parts[0]) / "radar.zarr"), mode="r")["radar"]
+    in_channels, input_shape = int(first.shape[1]), [int(first.shape[2]), int(first.shape[3])]
+    if in_channels != len(stats["channel"]):
+        raise ValueError(f"radar.zarr has {in_channels} channels, stats.json "
+                         f"{len(stats['channel'])}")
+    if cfg.batch_size % cfg.nproc:
+        raise ValueError(f"align.batch_size {cfg.batch_size} is not divisible by "
+                         f"align.nproc {cfg.nproc} (each rank takes an equal share)")
+    by_id = {r["frame_id"]: r for r in frames}
+    labels = {s: [probe_labels(by_id[f], cfg) for f in ids] for s, ids in split_ids.items()}
+    return {
+        "cfg": cfg.model_dump(mode="json"),
+        "project_dir": str(project.path), "teacher_dir": str(teacher.path),
+        "stats": stats, "train_ids": split_ids["train"], "val_ids": split_ids["val"],
+        "labels": labels,
+        "model": {
+            "encoder": {"in_channels": in_channels, "pool": cfg.pool, "grid": grid,
+                        "n_queries": n_tokens, "input_shape": input_shape},
+            "projector": {"in_dim": 512, "hidden": vlm.hidden_size,
+                          "output_norm": cfg.output_norm},
+            "head": {"hidden": vlm.hidden_size, "teacher_dim": teacher_dim},
+        },
+        "n_tokens": n_tokens, "scratch": str(scratch),
+    }
+
+
+def job_digest(job: dict) -> str:
+    """Identity of a training job: a checkpoint from any other job is never resumed."""
+    body = {k: v for k, v in job.items() if k != "scratch"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def probe_labels(rec: dict, cfg: AlignConfig) -> list[float]:
+    """[objects in the field of view, bus/truck present (0/1)] for one frame."""
+    objs = fov_objects(rec, cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg)
+    return [float(len(objs)), float(any(o["class"] == BUS_OR_TRUCK for o in objs))]
+
+
+# ----------------------------------------------------------------------------- model and loss
+def build_model(model_cfg: dict):
+    """encoder → projector → head as one `nn.Sequential` (state keys `encoder.*`, ...)."""
+    from collections import OrderedDict
+
+    from torch import nn
+
+    from stages.training.checkpoint import build_align_modules
+
+    encoder, projector, head = build_align_modules(model_cfg)
+    return nn.Sequential(OrderedDict(encoder=encoder, projector=projector, head=head))
+
+
+def alignment_loss(pred, target):
+    """MSE over all elements + (1 − cosine similarity per token), both batch means."""
+    import torch.nn.functional as F
+
+    mse = F.mse_loss(pred, target)
+    cos = F.cosine_similarity(pred, target, dim=-1).mean()
+    return mse + (1.0 - cos)
+
+
+def lr_factor(step: int, total: int, warmup: int) -> float:
+    """Linear warm-up over `warmup` steps, then cosine decay to 0 at `total`."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def datasets(job: dict, split: str):
+    from stages.training.data import Pairs, RadarFrames, TeacherTokens
+
+    ids = job[f"{split}_ids"]
+    return Pairs(RadarFrames(Path(job["project_dir"]), ids, job["stats"]),
+                 TeacherTokens(Path(job["teacher_dir"]), ids))
+
+
+def mean_loss(model, dataset, batch_size: int, predict=None) -> float:
+    """Per-frame mean alignment loss over a data set (eval mode, no gradients)."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    model.eval()
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for x, y in DataLoader(dataset, batch_size=batch_size):
+            pred = model(x) if predict is None else predict(y)
+            total += float(alignment_loss(pred, y)) * len(y)
+            n += len(y)
+    return total / n
+
+
+# ----------------------------------------------------------------------------- training
+def train(job: dict) -> None:
+    """Train (or resume) one Stage 1 job; rank 0 checkpoints into `job["scratch"]`."""
+    from stages.training import ddp
+
+    ctx = ddp.init_from_env()
+    try:
+        _train(job, ctx)
+    finally:
+        ddp.shutdown()
+
+
+def _train(job: dict, ctx) -> None:
+    import torch
+    from torch.utils.data import DataLoader
+
+    from stages.training import ddp
+    from stages.training.checkpoint import (load_checkpoint, restore_training_state,
+                                            save_checkpoint, training_state)
+    from stages.training.data import chunk_shuffled_order
+    from stages.training.seed import seed_everything
+
+    cfg = AlignConfig.model_validate(job["cfg"])
+    scratch = Path(job["scratch"])
+    seed_everything(cfg.seed)
+    model = build_model(job["model"])
+    if ctx.world > 1:
+        ddp.convert_batchnorm(model)
+    params = list(model.parameters())
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    train_set, val_set = datasets(job, "train"), datasets(job, "val")
+    steps_per_epoch = len(train_set) // cfg.batch_size
+    if steps_per_epoch == 0:
+        raise ValueError(f"align: {len(train_set)} train frames is fewer than one batch "
+                         f"(align.batch_size {cfg.batch_size})")
+    total = steps_per_epoch * cfg.epochs
+    warmup = max(1, round(cfg.warmup_frac * total))
+
+    digest = job_digest(job)
+    meta = {"job": digest, "history": [], "val_loss_initial": None, "resumed_from": [],
+            "done": False, "steps": total, "config": job["cfg"]}
+    step = 0
+    found = load_checkpoint(scratch)
+    if found and found[1].get("job") == digest:
+        tensors, saved = found
+        restore_training_state(model, opt, tensors)
+        step = saved["step"]
+        meta.update({k: saved[k] for k in ("history", "val_loss_initial", "resumed_from", "done")})
+        meta["resumed_from"].append(step)
+        if ctx.is_main:
+            print(f"align: resuming from step {step} of {total}", file=sys.stderr)
+    if meta["done"]:
+        return
+
+    def checkpoint() -> None:
+        if ctx.is_main:
+            save_checkpoint(scratch, step, training_state(model, opt), meta)
+
+    if meta["val_loss_initial"] is None and ctx.is_main:
+        meta["val_loss_initial"] = mean_loss(model, val_set, cfg.batch_size)
+
+    start_epoch, skip = divmod(step, steps_per_epoch)
+    for epoch in range(start_epoch, cfg.epochs):
+        order = chunk_shuffled_order(train_set, cfg.seed, epoch, SHUFFLE_WINDOW)
+        batches = [order[i * cfg.batch_size:(i + 1) * cfg.batch_size]
+                   for i in range(skip, steps_per_epoch)]
+        skip = 0
+        mine = [b[ctx.rank::ctx.world] for b in batches]
+        loader = DataLoader(train_set, batch_sampler=mine, num_workers=cfg.workers)
+        if ctx.is_main:
+            loader = track(loader, f"align epoch {epoch + 1}/{cfg.epochs}", total=len(mine))
+        model.train()
+        losses = []
+        for x, y in loader:
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr * lr_factor(step, total, warmup)
+            loss = alignment_loss(model(x), y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            ddp.average_gradients(params, ctx)
+            opt.step()
+            step += 1
+            losses.append(loss.item())
+            if step % cfg.checkpoint_every == 0 and step % steps_per_epoch:
+                checkpoint()
+        if ctx.is_main:
+            val = mean_loss(model, val_set, cfg.batch_size)
+            meta["history"].append({"epoch": epoch + 1, "step": step, "val_loss": val,
+                                    "train_loss": sum(losses) / max(1, len(losses))})
+            print(f"align: epoch {epoch + 1}/{cfg.epochs} step {step} "
+                  f"train {meta['history'][-1]['train_loss']:.4f} val {val:.4f}", file=sys.stderr)
+        meta["done"] = epoch + 1 == cfg.epochs
+        checkpoint()
+    ddp.barrier(ctx)
+
+
+# ----------------------------------------------------------------------------- diagnostics
+def ridge_probe(x_train, y_train, x_val, groups,
+                lambdas=(1e-1, 1.0, 10.0, 1e2, 1e3, 1e4, 1e5)):
+    """Closed-form ridge regression on standardised features; λ chosen by leave-sequences-out
+    cross-validation on the train split only (neighbouring frames of one sequence are nearly
+    duplicates, so random folds would favour over-fitting). Returns predictions for `x_val`."""
+    import numpy as np
+
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    xt, xv = (x_train - mu) / sd, (x_val - mu) / sd
+
+    def fit(x, y, lam):
+        ym = y.mean()
+        w = np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ (y - ym))
+        return w, ym
+
+    uniq = sorted(set(groups))
+    folds = [uniq[i::4] for i in range(min(4, len(uniq)))]
+    best, best_err = lambdas[-1], math.inf
+    for lam in lambdas if len(folds) > 1 else ():
+        err = 0.0
+        for fold in folds:
+            held = np.isin(groups, fold)
+            w, ym = fit(xt[~held], y_train[~held], lam)
+            err += float(((xt[held] @ w + ym - y_train[held]) ** 2).sum())
+        if err < best_err:
+            best, best_err = lam, err
+    w, ym = fit(xt, y_train, best)
+    return xv @ w + ym
+
+
+def embedding_norm(model_dir: Path | None) -> float | None:
+    """Mean L2 norm of the VLM's input-embedding rows, read from its safetensors files without
+    loading the model (`*embed_tokens.weight`). None when no VLM directory is available."""
+    if model_dir is None:
+        return None
+    import torch
+    from safetensors import safe_open
+
+    files = sorted(Path(model_dir).glob("*.safetensors"))
+    for path in files:
+        with safe_open(str(path), "pt") as f:
+            for key in f.keys():
+                if key.endswith("embed_tokens.weight"):
+                    sl = f.get_slice(key)
+                    rows = sl.get_shape()[0]
+                    total = 0.0
+                    for i in range(0, rows, 8192):   # bounded memory for 150k-row vocabularies
+                        total += float(torch.linalg.vector_norm(sl[i:i + 8192].float(), dim=1).sum())
+                    return total / rows
+    raise ValueError(f"{model_dir}: no '*embed_tokens.weight' tensor in "
+                     f"{[p.name for p in files] or 'any *.safetensors file'}")
+
+
+def vlm_model_dir(inputs: Mapping[str, Artifact], vlm: VlmConfig) -> Path | None:
+    """`vlm.path`, else the `lm_prior` artifact's `model/`, else None; checks H against it."""
+    if vlm.path:
+        path = Path(vlm.path)
+    elif "lm_prior" in inputs:
+        path = inputs["lm_prior"].file("model")
+    else:
+        return None
+    cfg_path = path / "config.json"
+    if cfg_path.exists():
+        conf = json.loads(cfg_path.read_text())
+        hidden = conf.get("text_config", {}).get("hidden_size", conf.get("hidden_size"))
+        if hidden is not None and hidden != vlm.hidden_size:
+            raise ValueError(f"vlm.hidden_size is {vlm.hidden_size} but {cfg_path} says "
+                             f"hidden_size {hidden}")
+    return path
+
+
+def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
+    import numpy as np
+    import torch
+    from torch.utils.data import DataLoader
+
+    cfg = AlignConfig.model_validate(job["cfg"])
+    train_set, val_set = datasets(job, "train"), datasets(job, "val")
+
+    # Predict-the-mean-target baseline: the per-token mean of the train teacher tokens.
+    mean_target = torch.zeros(job["n_tokens"], job["model"]["head"]["teacher_dim"],
+                              dtype=torch.float64)
+    for y in DataLoader(train_set.teacher, batch_size=64):
+        mean_target += y.double().sum(0)
+    mean_target = (mean_target / len(train_set)).float()
+    baseline = mean_loss(model, val_set, cfg.batch_size,
+                         predict=lambda y: mean_target.expand_as(y))
+
+    def features(dataset):
+        pooled, norms = [], []
+        model.eval()
+        with torch.no_grad():
+            for x, _ in DataLoader(dataset, batch_size=cfg.batch_size):
+                tokens = model.encoder(x)
+                pooled.append(tokens.mean(1).double().numpy())
+                norms.append(torch.linalg.vector_norm(model.projector(tokens), dim=-1).flatten())
+        return np.concatenate(pooled), float(torch.cat(norms).mean())
+
+    f_train, _ = features(train_set)
+    f_val, proj_norm = features(val_set)
+    y_train, y_val = np.asarray(job["labels"]["train"]), np.asarray(job["labels"]["val"])
+    groups = np.asarray([i.split("/")[0] for i in job["train_ids"]])
+    count_pred = ridge_probe(f_train, y_train[:, 0], f_val, groups)
+    bt_pred = ridge_probe(f_train, y_train[:, 1], f_val, groups) >= 0.5
+    majority = float(y_train[:, 1].mean() >= 0.5)
+    rmse = lambda p: float(np.sqrt(np.mean((p - y_val[:, 0]) ** 2)))  # noqa: E731
+    return {
+        "val_loss_mean_baseline": baseline,
+        "probe_count_rmse": rmse(count_pred),
+        "probe_count_rmse_mean_baseline": rmse(np.full(len(y_val), y_train[:, 0].mean())),
+        "probe_bus_truck_acc": float(np.mean(bt_pred == (y_val[:, 1] >= 0.5))),
+        "probe_bus_truck_acc_majority_baseline": float(np.mean(majority == y_val[:, 1])),
+        "token_norm_projector": proj_norm,
+        "token_norm_embedding": embedding_norm(vlm_dir),
+    }
+
+
+# ----------------------------------------------------------------------------- the stage
+def run(cfg: AlignConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
+        vlm: VlmConfig) -> dict:
+    from stages.training import ddp
+    from stages.training.checkpoint import load_checkpoint, save_align, write_json_atomic
+
+    scratch, out = Path(scratch), Path(out)
+    vlm_dir = vlm_model_dir(inputs, vlm)
+    job = plan(cfg, inputs, scratch, vlm)
+    job_path = scratch / "job.json"
+    write_json_atomic(job_path, job)
+    if cfg.nproc > 1:
+        ddp.launch(cfg.nproc, "stages.align", [str(job_path)])
+    else:
+        train(job)
+
+    found = load_checkpoint(scratch)
+    if not found or not found[1].get("done") or found[1].get("job") != job_digest(job):
+        raise RuntimeError(f"align: training ended without a final checkpoint in {scratch}")
+    tensors, meta = found
+    model = build_model(job["model"])
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    metrics = {"val_loss_initial": meta["val_loss_initial"],
+               "val_loss_final": meta["history"][-1]["val_loss"],
+               "train_loss_final": meta["history"][-1]["train_loss"],
+               **diagnostics(job, model, vlm_dir)}
+
+    config = {**job["model"], "n_tokens": job["n_tokens"], "channels": job["stats"]["channel"],
+              "stats": {"mean": job["stats"]["mean"], "std": job["stats"]["std"]},
+              "align": job["cfg"], "steps": meta["step"], "history": meta["history"],
+              "metrics": metrics}
+    save_align(out, model.encoder, model.projector, model.head, config)
+    return {"metrics": metrics, "channels": job["model"]["encoder"]["in_channels"],
+            "n_tokens": job["n_tokens"], "hidden_size": vlm.hidden_size, "steps": meta["step"]}
+
+
+def main(argv: list[str]) -> None:
+    """Worker entry point (torchrun, or a plain process): `python -m stages.align JOB.json`."""
+    if len(argv) != 1:
+        raise SystemExit("usage: python -m stages.align JOB.json")
+    train(json.loads(Path(argv[0]).read_text()))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,176 @@
+"""`teacher` stage: frozen SigLIP patch tokens of the front camera, pooled to the radar grid.
+
+Partitioned per sequence (docs/architecture.md). For every frame of `cfg.splits`, the left half
+of the stereo PNG is preprocessed as SigLIP's image processor does (bicubic resize to the
+model's square image size, rescale 1/255, normalise with mean = std = 0.5), run through a frozen
+`SiglipVisionModel`, and its patch tokens (`last_hidden_state`, after the post-layernorm) are
+laid back on their patch grid and adaptively average-pooled to `cfg.grid`: 14×14 patches → 4×4 =
+16 tokens for the average-pool encoder, 8×4 = 32 for the cross-attention one. Each sequence is
+written to `parts/<seq>/teacher.zarr` (array `tokens` (frame, token, dim) float32, `frame_id`).
+Computed once and cached by the store, never per epoch.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.teacher import TeacherConfig
+from stages.common.progress import track
+from stages.training.frames import read_frames
+
+FRAME_CHUNK = 64  # frames per Zarr chunk: one writer (this partition) per chunk
+
+
+def _frames_by_seq(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, list[dict]]:
+    by_seq: dict[str, list[dict]] = {}
+    for rec in read_frames(inputs["ingest"].file("frames.jsonl")):
+        if rec["split"] in cfg.splits:
+            by_seq.setdefault(str(rec["seq"]), []).append(rec)
+    return by_seq
+
+
+def _file_stamp(path: str | Path) -> list:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return [str(path), None, None]   # missing: the run will fail with a clear message
+    return [str(path), st.st_size, st.st_mtime_ns]
+
+
+@functools.lru_cache(maxsize=4)
+def _model_dir_stamp(model_path: str) -> tuple:
+    files = sorted(p for p in Path(model_path).rglob("*") if p.is_file())
+    return tuple(tuple(_file_stamp(p)) for p in files)
+
+
+def partitions(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, str]:
+    """Sequence → digest of its frames' camera files (path, size, mtime), the teacher config and
+    the model directory's files, so a retouched image or checkpoint recomputes its partitions."""
+    model = _model_dir_stamp(cfg.model_path) if cfg.model_path else None
+    out = {}
+    for seq, frames in _frames_by_seq(cfg, inputs).items():
+        h = hashlib.sha256()
+        h.update(json.dumps({"config": cfg.model_dump(mode="json"), "model": model}).encode())
+        for rec in frames:
+            h.update(json.dumps([rec["frame_id"], _file_stamp(rec["files"]["camera"])]).encode())
+        out[seq] = h.hexdigest()
+    return out
+
+
+@functools.lru_cache(maxsize=2)
+def load_model(cfg_json: str):
+    """The frozen SigLIP vision tower (eval mode) for a teacher config (as JSON, for caching
+    across partitions in one process)."""
+    import torch
+    from transformers import SiglipVisionConfig, SiglipVisionModel
+
+    cfg = TeacherConfig.model_validate_json(cfg_json)
+    if cfg.model_path:
+        path = Path(cfg.model_path)
+        if not (path / "config.json").exists():
+            raise FileNotFoundError(f"teacher.model_path {path}: no config.json (expected a "
+                                    f"local SigLIP directory, e.g. google/siglip-base-patch16-224)")
+        model = SiglipVisionModel.from_pretrained(str(path), local_files_only=True,
+                                                  torch_dtype=torch.float32)
+    else:
+        torch.manual_seed(cfg.seed)
+        d = cfg.demo
+        config = SiglipVisionConfig(image_size=d.image_size, patch_size=d.patch_size,
+                                    hidden_size=d.hidden_size,
+                                    intermediate_size=d.intermediate_size,
+                                    num_hidden_layers=d.num_hidden_layers,
+                                    num_attention_heads=d.num_attention_heads)
+        model = SiglipVisionModel(config)
+    model.eval().requires_grad_(False)
+    return model
+
+
+def preprocess(path: str, image_size: int):
+    """Left half of a stereo PNG → SigLIP pixel values (3, S, S) float32 in [-1, 1]."""
+    import numpy as np
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im = im.convert("RGB")
+            w, h = im.size
+            left = im.crop((0, 0, w // 2, h))
+    except OSError as e:
+        raise OSError(f"cannot read camera image {path}: {e}") from e
+    # Same operations and order as SiglipImageProcessor: resize (bicubic), rescale, normalise.
+    left = left.resize((image_size, image_size), Image.Resampling.BICUBIC)
+    x = np.asarray(left, np.float32) * (1 / 255)
+    x = (x - 0.5) / 0.5
+    return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+
+def pooled_tokens(model, pixel_values, grid: tuple[int, int]):
+    """(B, 3, S, S) → patch tokens pooled to `grid`: (B, rows·cols, D), row-major."""
+    import torch
+    import torch.nn.functional as F
+
+    with torch.no_grad():
+        tokens = model(pixel_values=pixel_values).last_hidden_state       # (B, N, D)
+    b, n, d = tokens.shape
+    side = model.config.image_size // model.config.patch_size
+    if side * side != n:
+        raise ValueError(f"SigLIP returned {n} tokens, expected {side}×{side} patches")
+    fmap = tokens.transpose(1, 2).reshape(b, d, side, side)
+    return F.adaptive_avg_pool2d(fmap, grid).flatten(2).transpose(1, 2)
+
+
+def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str, out: Path,
+                  scratch: Path) -> dict:
+    import numpy as np
+    import torch
+    import zarr
+
+    frames = _frames_by_seq(cfg, inputs).get(name)
+    if not frames:
+        raise KeyError(f"teacher: sequence {name!r} has no frames in splits {cfg.splits}")
+    model = load_model(cfg.model_dump_json())
+    size = model.config.image_size
+    dim = model.config.hidden_size
+    grid = (int(cfg.grid[0]), int(cfg.grid[1]))
+    n_tok = grid[0] * grid[1]
+
+    group = zarr.open_group(str(Path(out) / "teacher.zarr"), mode="w")
+    tokens = group.create_array(
+        "tokens", shape=(len(frames), n_tok, dim), chunks=(FRAME_CHUNK, n_tok, dim),
+        dtype="float32", dimension_names=["frame", "token", "dim"],
+        compressors=zarr.codecs.ZstdCodec(level=3),
+        attributes={"coordinates": "frame_id", "grid": list(grid),
+                    "teacher": cfg.model_path or "demo"})
+    ids = group.create_array("frame_id", shape=(len(frames),), dtype=str,
+                             dimension_names=["frame"])
+    ids[:] = np.array([rec["frame_id"] for rec in frames])
+
+    # A sequence's pooled tokens are small (600 frames × 16 × 768 float32 = 29 MB): gather them
+    # and write once, so each Zarr chunk is written exactly once, by this partition only.
+    step = max(1, cfg.batch_size)
+    batches = [range(i, min(i + step, len(frames))) for i in range(0, len(frames), step)]
+    buffer = np.empty((len(frames), n_tok, dim), np.float32)
+    for batch in track(batches, f"teacher seq {name}"):
+        pixels = torch.from_numpy(np.stack([preprocess(frames[i]["files"]["camera"], size)
+                                            for i in batch]))
+        buffer[batch.start:batch.stop] = pooled_tokens(model, pixels, grid).numpy()
+    tokens[:] = buffer
+    return {"n_frames": len(frames), "dim": dim, "n_tokens": n_tok, "grid": list(grid)}
+
+
+def finalize(cfg: TeacherConfig, inputs: Mapping[str, Artifact],
+             parts: Mapping[str, tuple[Path, dict]], out: Path) -> dict:
+    summaries = [s for _, s in parts.values()]
+    if not summaries:
+        raise ValueError(f"teacher: no frames in splits {cfg.splits}")
+    dims = {(s["dim"], s["n_tokens"]) for s in summaries}
+    if len(dims) != 1:
+        raise ValueError(f"teacher partitions disagree on (dim, n_tokens): {sorted(dims)}")
+    dim, n_tok = dims.pop()
+    return {"dim": dim, "n_tokens": n_tok, "grid": list(cfg.grid),
+            "n_frames": sum(s["n_frames"] for s in summaries)}

@@ -1,0 +1,219 @@
+"""Torch data sets over the per-sequence Zarr partitions of `project` and `teacher`, and over
+camera PNGs.
+
+The project Zarr of the full geometry does not fit in memory (66 × 256 × 107 float32 = 7.2 MB a
+frame), so frames are read chunk by chunk: a data set decodes the Zarr chunk holding a frame and
+keeps a few decoded chunks in a small LRU cache, and `chunk_shuffled_order` orders an epoch so
+that consecutive samples come from a small window of chunks. Shuffling stays good (a window mixes
+several chunks of different sequences) while each chunk is decoded about once per epoch.
+"""
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+
+def seq_of(frame_id: str) -> str:
+    """`"38/00123"` → `"38"` (frame ids are `<seq>/<radar idx>`)."""
+    seq, sep, _ = frame_id.partition("/")
+    if not sep:
+        raise ValueError(f"malformed frame_id {frame_id!r}: expected '<seq>/<radar idx>'")
+    return seq
+
+
+class ZarrFrames(Dataset):
+    """Frames of one array (`array`, frame axis first) across `root/parts/<seq>/<store>` groups,
+    addressed by frame id. Yields float32 numpy arrays; subclasses turn them into tensors."""
+
+    def __init__(self, root: Path, store: str, array: str, frame_ids: Sequence[str],
+                 cache_chunks: int = 8) -> None:
+        self.root, self.store, self.array = Path(root), store, array
+        self.frame_ids = list(frame_ids)
+        self.cache_chunks = cache_chunks
+        self._arrays: dict[str, Any] = {}
+        self._cache: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        rows: dict[str, dict[str, int]] = {}
+        self._loc: list[tuple[str, int]] = []
+        for fid in self.frame_ids:
+            seq = seq_of(fid)
+            if seq not in rows:
+                rows[seq] = self._rows(seq)
+            if fid not in rows[seq]:
+                raise KeyError(f"frame {fid!r} is not in {self._path(seq)}")
+            self._loc.append((seq, rows[seq][fid]))
+        self.chunk_len = {seq: int(self._open(seq).chunks[0]) for seq in rows}
+
+    def _path(self, seq: str) -> Path:
+        return self.root / "parts" / seq / self.store
+
+    def _open(self, seq: str):
+        if seq not in self._arrays:
+            import zarr
+
+            path = self._path(seq)
+            if not path.exists():
+                raise FileNotFoundError(f"missing Zarr partition {path}")
+            group = zarr.open_group(str(path), mode="r")
+            if self.array not in group:
+                raise KeyError(f"{path} has no array {self.array!r}")
+            self._arrays[seq] = group[self.array]
+        return self._arrays[seq]
+
+    def _rows(self, seq: str) -> dict[str, int]:
+        import zarr
+
+        group = zarr.open_group(str(self._path(seq)), mode="r")
+        if "frame_id" not in group:
+            raise KeyError(f"{self._path(seq)} has no 'frame_id' coordinate array")
+        ids = [str(x) for x in group["frame_id"][:]]
+        n = self._open(seq).shape[0]
+        if len(ids) != n:
+            raise ValueError(f"{self._path(seq)}: {len(ids)} frame ids for {n} frames")
+        return {fid: i for i, fid in enumerate(ids)}
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        return tuple(self._open(self._loc[0][0]).shape[1:])
+
+    def chunk_key(self, index: int) -> tuple[str, int]:
+        """(sequence, chunk number) holding sample `index`: the unit the sampler groups by."""
+        seq, row = self._loc[index]
+        return seq, row // self.chunk_len[seq]
+
+    def __len__(self) -> int:
+        return len(self._loc)
+
+    def read(self, index: int) -> np.ndarray:
+        seq, row = self._loc[index]
+        key = (seq, row // self.chunk_len[seq])
+        block = self._cache.get(key)
+        if block is None:
+            start = key[1] * self.chunk_len[seq]
+            block = np.asarray(self._open(seq)[start:start + self.chunk_len[seq]], np.float32)
+            self._cache[key] = block
+            if len(self._cache) > self.cache_chunks:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return block[row - key[1] * self.chunk_len[seq]]
+
+    def __getitem__(self, index: int) -> torch.Tensor:
+        return torch.from_numpy(np.array(self.read(index), np.float32))
+
+    def __getstate__(self) -> dict:
+        # DataLoader workers (spawn) get a copy: open their own Zarr handles and cache.
+        state = dict(self.__dict__)
+        state["_arrays"], state["_cache"] = {}, OrderedDict()
+        return state
+
+
+def load_stats(path: Path) -> dict:
+    """Read `project`'s stats.json, checking its shape (`channel`, `mean`, `std` lists)."""
+    try:
+        stats = json.loads(Path(path).read_text())
+        n = len(stats["channel"])
+        if len(stats["mean"]) != n or len(stats["std"]) != n:
+            raise ValueError("'channel', 'mean' and 'std' differ in length")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a valid stats file ({e})") from e
+    return stats
+
+
+class RadarFrames(ZarrFrames):
+    """Standardised radar frames (C, R, A) float32 from `project_dir/parts/<seq>/radar.zarr`.
+
+    `stats` is `project`'s stats.json (per-channel mean/std over the train split); a channel with
+    zero spread is only centred.
+    """
+
+    def __init__(self, project_dir: Path, frame_ids: list[str], stats: dict,
+                 cache_chunks: int = 8) -> None:
+        super().__init__(project_dir, "radar.zarr", "radar", frame_ids, cache_chunks)
+        mean = np.asarray(stats["mean"], np.float32)
+        std = np.asarray(stats["std"], np.float32)
+        c = self.frame_shape[0] if self.frame_ids else len(mean)
+        if mean.shape != (c,) or std.shape != (c,):
+            raise ValueError(f"stats have {mean.shape[0]} channels, radar.zarr has {c}")
+        self.mean = mean[:, None, None]
+        self.inv_std = (1.0 / np.where(std > 1e-12, std, 1.0))[:, None, None].astype(np.float32)
+
+    def __getitem__(self, index: int) -> torch.Tensor:
+        return torch.from_numpy((self.read(index) - self.mean) * self.inv_std)
+
+
+class TeacherTokens(ZarrFrames):
+    """Pooled SigLIP tokens (T, D) float32 from `teacher_dir/parts/<seq>/teacher.zarr`."""
+
+    def __init__(self, teacher_dir: Path, frame_ids: list[str], cache_chunks: int = 8) -> None:
+        super().__init__(teacher_dir, "teacher.zarr", "tokens", frame_ids, cache_chunks)
+
+
+class Pairs(Dataset):
+    """(radar, teacher tokens) pairs of the same frame ids; chunk grouping follows the radar."""
+
+    def __init__(self, radar: RadarFrames, teacher: TeacherTokens) -> None:
+        if radar.frame_ids != teacher.frame_ids:
+            raise ValueError("radar and teacher data sets must list the same frames")
+        self.radar, self.teacher = radar, teacher
+
+    def __len__(self) -> int:
+        return len(self.radar)
+
+    def chunk_key(self, index: int) -> tuple[str, int]:
+        return self.radar.chunk_key(index)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.radar[index], self.teacher[index]
+
+
+def chunk_shuffled_order(dataset: Any, seed: int, epoch: int, window: int = 4) -> list[int]:
+    """A deterministic epoch order: chunks in random order, samples shuffled within windows of
+    `window` consecutive chunks (so a cache of `window` chunks decodes each chunk once)."""
+    rng = np.random.default_rng([seed, epoch])
+    by_chunk: dict[tuple[str, int], list[int]] = {}
+    for i in range(len(dataset)):
+        by_chunk.setdefault(dataset.chunk_key(i), []).append(i)
+    chunks = list(by_chunk.values())
+    order: list[int] = []
+    perm = rng.permutation(len(chunks))
+    for start in range(0, len(perm), window):
+        members = [i for j in perm[start:start + window] for i in chunks[j]]
+        order.extend(members[k] for k in rng.permutation(len(members)))
+    return order
+
+
+class CameraFrames(Dataset):
+    """Front-camera images (left half of the stereo PNG) as float32 (3, H, W) in [-1, 1].
+
+    `frames` are `frames.jsonl` records (`files.camera`); `size` is (height, width). Bilinear
+    resize; the camera baseline trains its ResNet from scratch, so a fixed [-1, 1] scaling
+    (SigLIP's) is all the normalisation it needs.
+    """
+
+    def __init__(self, frames: list[dict], size: tuple[int, int]) -> None:
+        self.frames, self.size = list(frames), (int(size[0]), int(size[1]))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> torch.Tensor:
+        from PIL import Image
+
+        path = self.frames[index]["files"]["camera"]
+        try:
+            with Image.open(path) as im:
+                im = im.convert("RGB")
+                w, h = im.size
+                left = im.crop((0, 0, w // 2, h)).resize((self.size[1], self.size[0]),
+                                                         Image.Resampling.BILINEAR)
+        except OSError as e:
+            raise OSError(f"cannot read camera image {path}: {e}") from e
+        x = np.asarray(left, np.float32) / 127.5 - 1.0
+        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))

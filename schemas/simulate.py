@@ -12,6 +12,9 @@ class SimulateConfig(Section):
     geometry: Literal["full", "demo", "test"] = "demo"
     frames_per_sequence: int = Field(40, ge=1)
     sequences: list[int] | None = None  # None: the paper's 19 (Table II)
+    # Keep every n-th 10 Hz frame: the demo's few frames then span a longer drive (more
+    # objects entering and leaving), which a model needs to learn counts from radar.
+    frame_stride: int = Field(5, ge=1)
     seed: int = 0
     label_version: Literal["v1.0", "v1.0-short", "v1.1", "v2.0", "v2.0-oneline", "v2.1"] = "v1.0"
     workers: int = Field(2, ge=1)  # parallel processes (sequences); the files do not depend on it

@@ -15,6 +15,7 @@ def run(cfg: SimulateConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
     from stages.kradar.simulator import simulate_tree
 
     summary = simulate_tree(out / "tree", cfg.geometry, cfg.sequences, cfg.frames_per_sequence,
-                            cfg.seed, label_version=cfg.label_version, workers=cfg.workers)
+                            cfg.seed, label_version=cfg.label_version, workers=cfg.workers,
+                            frame_stride=cfg.frame_stride)
     return {"sequences": summary["sequences"], "n_frames": summary["n_frames"],
             "geometry": summary["geometry"]}

@@ -50,7 +50,8 @@ CALIB_DX, CALIB_DY = -2.54, 0.3
 
 def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
                   frames_per_sequence: int, seed: int, *, label_version: str = "v1.0",
-                  dz: float = DEFAULT_DZ_M, png_level: int = 1, workers: int = 1) -> dict:
+                  dz: float = DEFAULT_DZ_M, png_level: int = 1, workers: int = 1,
+                  frame_stride: int = 1) -> dict:
     """Write `out_dir/<seq>/...` in the K-RADAR layout and `out_dir/_sim_truth.jsonl`.
 
     `workers` > 1 simulates sequences in parallel processes; the files do not depend on it.
@@ -59,10 +60,12 @@ def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
     seqs = sorted(PAPER_SEQUENCES) if sequences is None else sorted(set(sequences))
     if frames_per_sequence < 1:
         raise ValueError("frames_per_sequence must be >= 1")
+    if frame_stride < 1:
+        raise ValueError("frame_stride must be >= 1")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(out_dir / str(seq), geo, conditions(seq, seed), frames_per_sequence, seed,
-             label_version, dz, png_level) for seq in seqs]
+             label_version, dz, png_level, frame_stride) for seq in seqs]
     label = f"simulate {len(seqs)} sequences ({geo.name})"
     if workers > 1 and len(jobs) > 1:
         import multiprocessing
@@ -81,7 +84,8 @@ def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
 
 
 def _simulate_sequence(path: Path, geo: Geometry, cond: Conditions, n_frames: int, seed: int,
-                       label_version: str, dz: float, png_level: int) -> list[dict]:
+                       label_version: str, dz: float, png_level: int,
+                       frame_stride: int = 1) -> list[dict]:
     rng = np.random.default_rng([seed, cond.seq])
     for sub in ("radar_tesseract", "cam-front", "info_label", "info_calib", "time_info"):
         (path / sub).mkdir(parents=True, exist_ok=True)
@@ -94,13 +98,15 @@ def _simulate_sequence(path: Path, geo: Geometry, cond: Conditions, n_frames: in
     t0 = 1643292946.0 + cond.seq * 100_000 + float(rng.uniform(0, 1000))
     traffic, truth, times = Traffic(cond, rng), [], {"os2-64": [], "os1-128": [], "cam-front": []}
     for t in range(n_frames):
-        if t:
+        # A stride > 1 keeps every n-th 10 Hz frame (as a subsampled label set would): the
+        # same number of files spans a longer drive, so objects come and go within a sequence.
+        for _ in range(frame_stride if t else 0):
             traffic.step()
-        r = radar0 + t
+        r = radar0 + t * frame_stride
         idx = {"tesseract": f"{r:05d}", "os2-64": f"{r - frame_diff:05d}",
                "cam-front": f"{r + cam_off:05d}", "os1-128": f"{r - frame_diff + 1:05d}",
                "cam-lrr": f"{r:05d}"}
-        stamp = f"{t0 + t * DT_S:.9f}"
+        stamp = f"{t0 + t * frame_stride * DT_S:.9f}"
         objects = [tr.truth() for tr in traffic.tracks]
         tensor = render_radar(geo, traffic, cond, rng)  # (A, E, R, D) C-order
         write_arrdrea(path / "radar_tesseract" / f"tesseract_{idx['tesseract']}.mat",

@@ -19,9 +19,6 @@ from pathlib import Path
 
 from schemas.project import ProjectConfig
 
-_TAIL_BYTES = 4096  # a zlib stream ends with the Adler-32 of all its data: the tail is a checksum
-
-
 def partitions(cfg: ProjectConfig, inputs: Mapping) -> dict[str, str]:
     ingest = inputs["ingest"]
     by_seq = _frames_by_seq(ingest.path)
@@ -207,28 +204,15 @@ def _frames_by_seq(ingest_dir: Path) -> dict[int, list[dict]]:
 def _fingerprint(frames: list[dict], geometry: str) -> str:
     """Digest of one sequence's frame records and the identity of its tesseracts.
 
-    Paths enter relative to their K-RADAR root, so the same data under another root (a
-    re-simulated tree in a new artifact, a colleague's copy) gives the same fingerprint.
-    A tesseract's identity is its size and last bytes (the zlib trailer holds the Adler-32 of
-    the whole array), not its mtime, which a copy or a re-simulation changes.
+    Paths enter relative to their K-RADAR root and a tesseract's identity is its size and last
+    bytes, not its mtime, which a copy or a re-simulation changes (stages/kradar/fingerprint.py).
     """
+    from stages.kradar.fingerprint import root_relative, tail_identity
+
     h = hashlib.blake2b(digest_size=20)
     h.update(json.dumps({"geometry": geometry}).encode())
     for frame in frames:
-        root = Path(frame["files"]["tesseract"]).parents[2]
-        record = {**frame, "files": {k: os.path.relpath(v, root)
-                                     for k, v in frame["files"].items()}}
+        record = {**frame, "files": {k: root_relative(v) for k, v in frame["files"].items()}}
         h.update(json.dumps(record, sort_keys=True).encode())
-        h.update(_file_identity(frame["files"]["tesseract"]).encode())
+        h.update(tail_identity(frame["files"]["tesseract"]).encode())
     return h.hexdigest()
-
-
-def _file_identity(path: str) -> str:
-    try:
-        with open(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            f.seek(max(0, size - _TAIL_BYTES))
-            tail = f.read()
-    except OSError as e:
-        return f"unreadable:{e.errno}"
-    return f"{size}:{hashlib.blake2b(tail, digest_size=16).hexdigest()}"

@@ -49,15 +49,20 @@ def _model_dir_stamp(model_path: str) -> tuple:
 
 
 def partitions(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, str]:
-    """Sequence → digest of its frames' camera files (path, size, mtime), the teacher config and
-    the model directory's files, so a retouched image or checkpoint recomputes its partitions."""
+    """Sequence → digest of its frames' camera files (root-relative path and content), the
+    teacher config and the model directory's files, so a retouched image or checkpoint
+    recomputes its partitions and a re-simulated or moved tree does not."""
+    from stages.kradar.fingerprint import content_identity, root_relative
+
     model = _model_dir_stamp(cfg.model_path) if cfg.model_path else None
     out = {}
     for seq, frames in _frames_by_seq(cfg, inputs).items():
         h = hashlib.sha256()
         h.update(json.dumps({"config": cfg.model_dump(mode="json"), "model": model}).encode())
         for rec in frames:
-            h.update(json.dumps([rec["frame_id"], _file_stamp(rec["files"]["camera"])]).encode())
+            camera = rec["files"]["camera"]
+            h.update(json.dumps([rec["frame_id"], root_relative(camera),
+                                 content_identity(camera)]).encode())
         out[seq] = h.hexdigest()
     return out
 

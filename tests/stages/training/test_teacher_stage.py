@@ -114,7 +114,11 @@ def test_fingerprints_change_only_for_the_touched_sequence(ingest, siglip_dir):
     before = teacher.partitions(cfg, {"ingest": ingest})
     cam = json.loads((ingest.path / "frames.jsonl").read_text().splitlines()[3])["files"]["camera"]
     st = os.stat(cam)
-    os.utime(cam, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # frame of sequence 2 retouched
+    os.utime(cam, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a touch alone changes nothing
+    assert teacher.partitions(cfg, {"ingest": ingest}) == before
+    image = np.array(Image.open(cam))
+    image[0, 0] = 255 - image[0, 0]
+    Image.fromarray(image).save(cam)                              # frame of sequence 2 retouched
     after = teacher.partitions(cfg, {"ingest": ingest})
     assert after["1"] == before["1"] and after["2"] != before["2"]
     other = teacher.partitions(TeacherConfig(model_path=str(siglip_dir), grid=(2, 2)),

@@ -156,6 +156,15 @@ def _format_errors(err: Any, model: type, origins: dict[str, str], source: str) 
     return "\n".join(dict.fromkeys(lines))
 
 
+def profile_path(path: str | Path) -> Path:
+    """A config file path, or the name of an embedded profile (`demo`, `paper`, `test`)."""
+    p = Path(path)
+    embedded = PROFILES / f"{path}.yaml"
+    if not p.exists() and p.suffix == "" and embedded.exists():
+        return embedded
+    return p
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
                 model: type | None = None, default: str | Path | None = None) -> LoadedConfig:
     """Load and validate the config: `path` (else `default`, else the demo profile), then the
@@ -166,7 +175,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         from schemas.config import PipelineConfig
 
         model = PipelineConfig
-    source = Path(path) if path else Path(default) if default else DEFAULT_PROFILE
+    source = profile_path(path) if path else Path(default) if default else DEFAULT_PROFILE
     data, origins = read_yaml(source)
     for item in overrides:
         apply_override(data, origins, item)

@@ -1,0 +1,36 @@
+# The test profile: the whole pipeline in about a minute on 2 CPU cores, for the end-to-end test
+# and a smoke run (`pipeline run -c test`). Tiny geometry, five sequences, a few steps per stage:
+# it proves the plumbing, not the method (use `demo` for results that mean something).
+profile: test
+
+simulate:
+  geometry: test
+  frames_per_sequence: 6
+  sequences: [1, 2, 5, 18, 38]
+  workers: 1
+
+ingest:
+  split:
+    train: [1, 2]
+    val: [5]
+    test: [18, 38]
+
+project:
+  workers: 1
+
+lm_prior:
+  steps: 20
+
+align:
+  epochs: 1
+  batch_size: 4
+
+finetune:
+  epochs: 1
+  batch_size: 4
+
+decode:
+  max_new_tokens: 40
+
+score:
+  bootstrap: 20

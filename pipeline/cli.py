@@ -20,7 +20,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                        "store: only what a config or code change touches is recomputed.")
 
 ConfigOpt = Annotated[Optional[Path], typer.Option(
-    "-c", "--config", help="YAML config file (default: the embedded demo profile).")]
+    "-c", "--config", help="YAML config file, or an embedded profile name: demo (the default), paper, test.")]
 SetOpt = Annotated[Optional[list[str]], typer.Option(
     "-s", "--set", help="Override one key, value parsed as YAML: -s captions.top_k=3 "
                         "(repeatable).")]
@@ -269,6 +269,48 @@ def dag(config: ConfigOpt = None, set_: SetOpt = None,
     loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
     for name, inputs in enabled_stages(loaded.config, table).items():
         print(f"{name:<10} <- {', '.join(inputs) if inputs else '(none)'}")
+
+
+@app.command()
+@_errors
+def table(
+    variant: Annotated[Optional[list[str]], typer.Option(
+        "--variant", help="NAME:key=value,key=value (repeatable; default: the paper's five "
+                          "Table I configurations).")] = None,
+    run_: Annotated[bool, typer.Option("--run", help="Compute missing variants through "
+                                                     "`score` first.")] = False,
+    out: Annotated[Path, typer.Option(help="Directory for table1.md, table1.json and "
+                                           "table1_weather.png.")] = Path("."),
+    config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """The paper's Table I: each variant's score (base config + its overrides) side by side,
+    with the prior baseline, and per-weather bars. Exit 1 if any variant is missing or failed."""
+    from .table import PAPER_VARIANTS, TableRequest, collect, parse_variant, write
+
+    variants = [parse_variant(v) for v in variant] if variant else list(PAPER_VARIANTS)
+    names = [v.name for v in variants]
+    if len(set(names)) != len(names):
+        raise PipelineError(f"--variant: names must be distinct, got {', '.join(names)}")
+    req = TableRequest(config=config, sets=set_ or [], store=_store(store),
+                       echo=lambda line: print(line, file=sys.stderr, flush=True))
+    results = collect(req, variants, run=run_)
+    written = write(results, req, out)
+    if json_:
+        print(json.dumps({"out": [str(p) for p in written],
+                          "variants": [{"name": r.variant.name, "state": r.state,
+                                        "score_key": r.key} for r in results]}))
+    else:
+        print("\n".join(f"wrote {p}" for p in written))
+    absent = [r for r in results if r.scores is None]
+    for r in absent:
+        what = f"failed ({r.error.splitlines()[0]})" if r.error else "missing; compute it with"
+        print(f"variant {r.variant.name} {what}: {req.run_command(r.variant)}", file=sys.stderr)
+    if absent:
+        if not run_:
+            print("or run `pipeline table --run` (same options) to compute every missing "
+                  "variant", file=sys.stderr)
+        raise typer.Exit(1)
 
 
 @app.command()

@@ -25,3 +25,5 @@ class ScoreOutputs(Outputs):
     n_frames: int
     parse_status: dict[str, int]
     swap_changed_fraction: dict[str, float] | None = None
+    prior_caption: str | None = None        # the prior baseline's caption (decision 0049)
+    train_empty_rate: float | None = None   # share of train frames with an empty caption

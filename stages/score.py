@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -13,7 +14,8 @@ from schemas.score import ScoreConfig
 from stages.captioning import parse as parsing
 from stages.captioning.jsonl import InputError, read_jsonl, write_json, write_text
 
-_CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "objects")
+_CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "n_objects",
+                 "objects")
 _TOKEN_NORMS = ("token_norm_projector", "token_norm_embedding")
 
 
@@ -30,13 +32,49 @@ def read_predictions(path: Path, known: Mapping[str, dict]) -> dict[str, str]:
     return preds
 
 
-def _prior_caption(captions: list[dict], fmt: str) -> str:
-    """The modal train-split caption text (ties: the lexicographically first)."""
-    counts = Counter(c[fmt] for c in captions if c["split"] == "train")
-    if not counts:
+@dataclass(frozen=True)
+class Prior:
+    """The prior baseline's caption and how it was chosen (decision 0049)."""
+    caption: str
+    pattern: tuple[str, ...]     # class words in caption (range) order; () if no train objects
+    count: int                   # the object count the caption states
+    train_frames: int
+    pattern_frames: int          # train frames whose caption has exactly this pattern
+    train_empty_rate: float      # share of train frames whose caption has no objects
+
+    def as_json(self) -> dict:
+        return {"caption": self.caption, "pattern": list(self.pattern), "count": self.count,
+                "train_frames": self.train_frames, "pattern_frames": self.pattern_frames,
+                "train_empty_rate": self.train_empty_rate}
+
+
+def prior_caption(captions: list[dict], fmt: str, *, json_count: bool = True) -> Prior:
+    """The most frequent non-empty train-split caption pattern (ordered class words, numbers
+    abstracted; ties: the lexicographically first), rendered in `fmt` with the per-slot median
+    range and azimuth and the median object count of the train frames of that pattern."""
+    from statistics import median
+
+    from stages.captioning import render
+
+    train = [c for c in captions if c["split"] == "train"]
+    if not train:
         raise InputError("captions.jsonl has no train-split frames: the prior baseline needs "
                          "them")
-    return min(counts.items(), key=lambda kv: (-kv[1], kv[0]))[0]
+    empty = sum(not c["objects"] for c in train)
+    counts = Counter(tuple(o["class"] for o in c["objects"]) for c in train if c["objects"])
+    pattern: tuple[str, ...] = ()
+    members = []
+    if counts:  # else every train caption is empty: the prior predicts nothing
+        pattern = min(counts.items(), key=lambda kv: (-kv[1], kv[0]))[0]
+        members = [c for c in train if tuple(o["class"] for o in c["objects"]) == pattern]
+    objs = [render.CaptionObject(cls, float(median(c["objects"][j]["range_m"] for c in members)),
+                                 float(median(c["objects"][j]["azimuth_deg"] for c in members)))
+            for j, cls in enumerate(pattern)]
+    # n_objects >= len(pattern) in every member frame, so the count never contradicts the list.
+    count = render.half_up(median(c["n_objects"] for c in members)) if members else 0
+    text = (render.prose(count, objs) if fmt == "prose"
+            else render.json_caption(count, objs, with_count=json_count))
+    return Prior(text, pattern, count, len(train), len(members), empty / len(train))
 
 
 def _parse_all(texts: list[str], fmt: str, top_k: int):
@@ -101,8 +139,10 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     frames = [c for c in captions if c["frame_id"] in preds]  # captions order: deterministic
 
     texts = [preds[f["frame_id"]] for f in frames]
-    prior_text = _prior_caption(captions, fmt)
-    scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior_text, cfg)
+    prior = prior_caption(captions, fmt,
+                          json_count=bool(cap_art.outputs.get("json_count", True)))
+    scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior.caption, cfg)
+    scores["prior_definition"] = prior.as_json()
     if decode is not None:
         swap = _swap_test(decode, preds, gt, frames, fmt, top_k)
         if swap:
@@ -115,12 +155,13 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
 
     write_json(out / "scores.json", scores)
     write_text(out / "report.md", render(scores, fmt=fmt, source=str(pred_path),
-                                         prior_caption=prior_text, level=cfg.ci_level))
+                                         level=cfg.ci_level))
     _figures(cfg, inputs, scores, frames, texts, gt, pred_objs, out)
     swap = scores.get("swap_test")
     return {"overall": _without_count(scores["overall"]),
             "prior": _without_count(scores["baselines"]["prior"]),
             "format": fmt, "n_frames": len(frames), "parse_status": scores["parse_status"],
+            "prior_caption": prior.caption, "train_empty_rate": prior.train_empty_rate,
             "swap_changed_fraction": None if swap is None else
             {kind: swap[f"changed_fraction_{kind}"] for kind in ("zeros", "noise")}}
 

@@ -54,6 +54,7 @@ def weather_bars(model: dict[str, dict], prior: dict[str, dict], path: Path,
                 if np.isnan(v):
                     ax.text(xi + offset, 0.02, "n/a", ha="center", fontsize=7)
         ax.set_xticks(x, [w.replace("_", " ") for w in weathers])
+        ax.set_xlim(-0.6, len(weathers) - 0.4)  # undefined (NaN) bars do not autoscale
         ax.set_ylim(0, 1.15)
         ax.set_title(title, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
@@ -61,6 +62,43 @@ def weather_bars(model: dict[str, dict], prior: dict[str, dict], path: Path,
     fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
     fig.suptitle("Caption-as-detection per weather (error bars: bootstrap CI)", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
+    _save(fig, path)
+    plt.close(fig)
+
+
+def variant_weather_bars(variants: dict[str, dict[str, dict]],
+                         priors: dict[str, dict[str, dict]], path: Path) -> None:
+    """Table I's per-weather chart: grouped F1 and hallucination bars, one bar per
+    configuration (colours) and per prior baseline (hatched greys), one group per weather."""
+    plt = _pyplot()
+    colours = plt.get_cmap("tab10").colors
+    greys = ("#bbbbbb", "#e0e0e0", "#888888")
+    series = [(name, pw, {"color": colours[i % len(colours)]})
+              for i, (name, pw) in enumerate(variants.items())] + \
+             [(name, pw, {"color": greys[i % len(greys)], "edgecolor": "#555555", "hatch": "//"})
+              for i, (name, pw) in enumerate(priors.items())]
+    weathers = list(dict.fromkeys(w for _, pw, _ in series for w in pw))
+    x = np.arange(len(weathers))
+    width = 0.8 / max(len(series), 1)
+    fig, axes = plt.subplots(2, 1, sharex=True,
+                             figsize=(max(7.0, 0.3 * len(weathers) * len(series) + 2), 6.4))
+    for ax, metric, title in ((axes[0], "f1", "Class F1 (higher is better)"),
+                              (axes[1], "hallucination", "Hallucination (lower is better)")):
+        for j, (name, pw, style) in enumerate(series):
+            vals = [_num(pw.get(w, {}).get(metric)) for w in weathers]
+            offset = (j - (len(series) - 1) / 2) * width
+            bars = ax.bar(x + offset, np.nan_to_num(vals), width, label=name, **style)
+            ax.bar_label(bars, labels=["n/a" if np.isnan(v) else f"{v:.2f}" for v in vals],
+                         fontsize=6, padding=1, rotation=90)
+        ax.set_ylim(0, 1.25)
+        ax.set_title(title, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[1].set_xticks(x, [w.replace("_", " ") for w in weathers])
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(series), 4), fontsize=8,
+               frameon=False)
+    fig.suptitle("Per-weather detection across configurations (Table I)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     _save(fig, path)
     plt.close(fig)
 

@@ -18,7 +18,7 @@ def _ci(interval, digits: int) -> str:
     return f" [{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
 
 
-def render(scores: dict, *, fmt: str, source: str, prior_caption: str, level: float) -> str:
+def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
     o, p = scores["overall"], scores["baselines"]["prior"]
     ci = scores.get("ci", {}).get("overall", {})
     pct = f"{level * 100:g}%"
@@ -35,8 +35,8 @@ def render(scores: dict, *, fmt: str, source: str, prior_caption: str, level: fl
     lines += [f"| Parse failures | {_fmt(o['parse_failure_rate'], 3)} "
               f"(ok {ps.get('ok', 0)}, partial {ps.get('partial', 0)}, "
               f"failed {ps.get('failed', 0)}) | {_fmt(p['parse_failure_rate'], 3)} |", "",
-              f"Prior baseline = the most frequent train-split caption, predicted for every "
-              f"frame: `{prior_caption}`", "",
+              *_prior_note(scores.get("prior_definition")), "",
+              *_versus_prior(o.get("f1"), p.get("f1"), ci.get("f1"), pct),
               "## Per weather", "",
               "| Weather | Frames | F1 | Precision | Recall | Range MAE | Bearing acc. | "
               "Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
@@ -72,6 +72,35 @@ def render(scores: dict, *, fmt: str, source: str, prior_caption: str, level: fl
     else:
         lines.append("Not reported by the decode stage.")
     return "\n".join(lines) + "\n"
+
+
+def _prior_note(prior: dict | None) -> list[str]:
+    if not prior:
+        return []
+    pattern = ", ".join(prior["pattern"]) or "no objects"
+    return [f"Prior baseline = the most frequent non-empty train-split caption pattern "
+            f"({pattern}: {prior['pattern_frames']} of {prior['train_frames']} train frames), "
+            f"with its median ranges, azimuths and count, predicted for every frame: "
+            f"`{prior['caption']}`. Train frames with an empty caption: "
+            f"{prior['train_empty_rate']:.1%} (decision 0049)."]
+
+
+def _versus_prior(f1, prior_f1, interval, pct: str) -> list[str]:
+    """Does the model beat the prior floor? Judged by the model F1's bootstrap CI."""
+    if f1 is None or prior_f1 is None:
+        return []
+    line = f"Model F1 − prior F1 = **{f1 - prior_f1:+.3f}**"
+    if not interval or None in interval:
+        return [f"{line} (no CI computed to judge it by).", ""]
+    lo, hi = interval
+    if lo > prior_f1:
+        return [f"{line}: above the prior (the model's {pct} CI excludes the prior's F1).", ""]
+    if hi < prior_f1:
+        return [f"> **WARNING — BELOW THE PRIOR.** {line}: the model's {pct} CI lies below "
+                "the prior's F1.", ""]
+    return [f"> **WARNING — NOT DISTINGUISHABLE FROM THE PRIOR.** {line}; the model's {pct} "
+            "CI contains the prior's F1: on these frames it does no better than always "
+            "predicting the most frequent train caption pattern.", ""]
 
 
 def _swap_section(swap: dict | None) -> list[str]:

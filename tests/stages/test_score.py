@@ -102,7 +102,14 @@ def test_score_end_to_end(fixture, tmp_path):
     assert set(s["per_weather"]) == {"fog", "heavy_snow"} and set(s["per_sequence"]) == {"38",
                                                                                          "46"}
     assert set(s["per_weather"]["fog"]) == KEYS
-    # the prior predicts the modal train caption, one sedan ahead at 10 m, for every frame
+    # the prior predicts the modal non-empty train pattern, one sedan ahead at 10 m
+    assert s["prior_definition"] == {
+        "caption": '{"count":1,"objects":[{"class":"sedan","azimuth_deg":0,"range_m":10}]}',
+        "pattern": ["sedan"], "count": 1, "train_frames": 4, "pattern_frames": 3,
+        "train_empty_rate": 0.25}
+    assert outputs["train_empty_rate"] == 0.25
+    from schemas.score import ScoreOutputs
+    assert ScoreOutputs.model_validate(outputs).prior_caption == s["prior_definition"]["caption"]
     assert s["baselines"]["prior"]["n_frames"] == 8
     prior = s["baselines"]["prior"]
     assert prior["precision"] == 1.0 and prior["recall"] == pytest.approx(8 / 12)
@@ -118,6 +125,7 @@ def test_score_end_to_end(fixture, tmp_path):
     assert "| Class F1 |" in report and "| Hallucination |" in report
     assert "CAPTIONS DO NOT DEPEND ON THE RADAR" in report
     assert "| heavy_snow |" in report and "ratio: **60.00**" in report
+    assert "(sedan: 3 of 4 train frames)" in report and "empty caption: 25.0%" in report
 
     from PIL import Image
     for name in ("weather.png", "qualitative.png"):
@@ -158,3 +166,51 @@ def test_power_channels():
     assert power_channels([f"d{i}" for i in range(64)] + ["range_m", "azimuth_deg"]) == \
         list(range(64))
     assert power_channels([str(i) for i in range(66)]) == list(range(64))
+
+
+def _cap(split, objs, n=None):
+    return {"split": split, "n_objects": len(objs) if n is None else n,
+            "objects": [{"class": c, "range_m": r, "azimuth_deg": a} for c, r, a in objs]}
+
+
+def test_prior_is_the_modal_non_empty_pattern_with_slot_medians():
+    caps = [_cap("train", [("sedan", 10, 5), ("pedestrian", 20, -10)]),
+            _cap("train", [("sedan", 14, -3), ("pedestrian", 30, 20)]),
+            _cap("train", [("sedan", 12, 1), ("pedestrian", 26, 0)], n=5),
+            _cap("train", [("pedestrian", 8, 0), ("sedan", 9, 0)]),   # other order: other pattern
+            _cap("train", [("bus", 5, 0)]),
+            *[_cap("train", []) for _ in range(4)],                  # the modal caption is empty
+            *[_cap("val", [("bus", 1, 1)]) for _ in range(5)]]       # not train: ignored
+    p = score.prior_caption(caps, "json")
+    assert p.pattern == ("sedan", "pedestrian") and p.count == 2   # median count of 2, 2, 5
+    assert p.caption == ('{"count":2,"objects":[{"class":"sedan","azimuth_deg":1,"range_m":12},'
+                         '{"class":"pedestrian","azimuth_deg":0,"range_m":26}]}')
+    assert (p.train_frames, p.pattern_frames) == (9, 3)
+    assert p.train_empty_rate == pytest.approx(4 / 9)
+    assert score.prior_caption(caps, "json", json_count=False).caption.startswith('{"objects"')
+    assert score.prior_caption(caps, "prose").caption == (
+        "There are 2 objects. Closest: a sedan ahead at 12 m, a pedestrian ahead at 26 m.")
+
+
+def test_prior_ties_even_medians_and_all_empty():
+    caps = [_cap("train", [("truck", 40, -30)]), _cap("train", [("truck", 41, -30)]),
+            _cap("train", [("bus", 10, 3)]), _cap("train", [("bus", 13, 4)])]
+    p = score.prior_caption(caps, "prose")  # tie: the lexicographically first pattern
+    assert p.pattern == ("bus",)            # medians 11.5 m, 3.5 deg round half up
+    assert p.caption == "There is 1 object: a bus ahead at 12 m."
+    assert '"azimuth_deg":4,"range_m":12' in score.prior_caption(caps, "json").caption
+    empty = score.prior_caption([_cap("train", []), _cap("test", [("bus", 1, 1)])], "json")
+    assert (empty.caption, empty.pattern, empty.count) == ('{"count":0,"objects":[]}', (), 0)
+    assert empty.train_empty_rate == 1.0
+    with pytest.raises(InputError, match="no train-split frames"):
+        score.prior_caption([_cap("test", [])], "json")
+
+
+def test_report_judges_the_model_against_the_prior_by_its_ci():
+    from stages.captioning.report import _versus_prior
+
+    assert "above the prior" in _versus_prior(0.7, 0.5, [0.6, 0.8], "95%")[0]
+    assert "NOT DISTINGUISHABLE" in _versus_prior(0.6, 0.6, [0.57, 0.63], "95%")[0]
+    assert "BELOW THE PRIOR" in _versus_prior(0.3, 0.5, [0.2, 0.4], "95%")[0]
+    assert "+0.200" in _versus_prior(0.7, 0.5, None, "95%")[0]
+    assert _versus_prior(None, 0.5, None, "95%") == []

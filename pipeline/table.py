@@ -1,0 +1,299 @@
+"""`pipeline table`: the paper's Table I across configurations.
+
+A *variant* is a named set of `-s` overrides applied on top of the base config (`-c`/`-s`). Each
+variant's `score` artifact is looked up by its recipe key, so variants share every upstream
+artifact they have in common (the store is content-addressed); `--run` computes the missing
+ones through the ordinary runner. Light at import time: the CLI imports this module lazily and
+the figure code imports matplotlib only when it draws.
+"""
+from __future__ import annotations
+
+import json
+import re
+import shlex
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, PipelineError
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str                       # column header in table1.md
+    overrides: tuple[str, ...]      # `key.path=value` items, applied after the base -s items
+    description: str = ""
+
+
+# The paper's Table I columns, in its order. Each variant states every axis the table varies
+# (format, channels, pooling and its token grid, encoder), so a column means what its name says
+# whatever the base profile; values equal to the demo defaults leave the recipe keys unchanged.
+_AVG = ("align.pool=avg", "teacher.grid=[4,4]")
+PAPER_VARIANTS: tuple[Variant, ...] = (
+    Variant("camera", ("finetune.encoder=camera", "project.channels=5", "captions.format=json",
+                       *_AVG), "Camera, unfrozen ResNet-18 (baseline; no Stage 1)"),
+    Variant("5ch-prose", ("finetune.encoder=radar", "project.channels=5",
+                          "captions.format=prose", *_AVG), "5ch +align, prose"),
+    Variant("66ch-prose", ("finetune.encoder=radar", "project.channels=66",
+                           "captions.format=prose", *_AVG), "66ch +align, prose"),
+    Variant("5ch-json", ("finetune.encoder=radar", "project.channels=5", "captions.format=json",
+                         *_AVG), "5ch JSON, avg pool"),
+    Variant("5ch-json-xattn", ("finetune.encoder=radar", "project.channels=5",
+                               "captions.format=json", "align.pool=xattn", "teacher.grid=[8,4]"),
+            "5ch JSON, x-attn (32 queries)"),
+)
+
+# (label, scores.json key, digits, higher is better) in the order of the paper's Table I.
+ROWS = (("Class F1", "f1", 3, True), ("Precision", "precision", 3, True),
+        ("Recall", "recall", 3, True), ("Range MAE (m)", "range_mae", 1, False),
+        ("Bearing acc.", "bearing_acc", 3, True), ("Azimuth MAE (°)", "azimuth_mae", 1, False),
+        ("Hallucination", "hallucination", 3, False))
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+
+
+def split_overrides(text: str) -> list[str]:
+    """'a.b=1,c.d=[8,4]' -> ['a.b=1', 'c.d=[8,4]']: commas inside brackets, braces or quotes
+    belong to the value (YAML flow lists like teacher.grid=[8,4])."""
+    items, buf, depth, quote = [], [], 0, ""
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append("".join(buf))
+            buf = []
+            continue
+        buf.append(ch)
+    items.append("".join(buf))
+    return [i.strip() for i in items if i.strip()]
+
+
+def parse_variant(text: str) -> Variant:
+    """`NAME:key=value,key=value` (or `NAME:` for the base config itself) -> Variant."""
+    name, sep, rest = text.partition(":")
+    name = name.strip()
+    if not sep or not _NAME.fullmatch(name):
+        raise PipelineError(f"--variant {text!r}: expected NAME:key=value,key=value (NAME: "
+                            "letters, digits, '_.+-'; e.g. --variant cam:finetune.encoder=camera)")
+    overrides = split_overrides(rest)
+    for item in overrides:
+        if "=" not in item:
+            raise PipelineError(f"--variant {text!r}: override {item!r} is not key.path=value")
+    return Variant(name, tuple(overrides))
+
+
+@dataclass
+class VariantResult:
+    variant: Variant
+    key: str | None = None              # the variant's score recipe key
+    scores: dict[str, Any] | None = None  # its scores.json, if computed
+    error: str | None = None            # why it could not be computed (with --run)
+
+    @property
+    def state(self) -> str:
+        return "present" if self.scores is not None else "failed" if self.error else "missing"
+
+
+@dataclass
+class TableRequest:
+    """The base config (as for `pipeline run`) and the store the variants are looked up in."""
+    config: Path | None = None
+    sets: Sequence[str] = ()
+    store: Any = None                   # artifacts.store.Store
+    table: Any = None                   # pipeline.registry.StageTable (None: the default)
+    echo: Callable[[str], None] = field(default=lambda line: None)
+
+    def run_command(self, variant: Variant) -> str:
+        """The `pipeline run` command that computes one variant's score."""
+        words = ["pipeline", "run", "--until", "score"]
+        if self.config:
+            words += ["-c", str(self.config)]
+        for item in (*self.sets, *variant.overrides):
+            words += ["-s", item]
+        if self.store is not None:
+            words += ["--store", str(self.store.root)]
+        return " ".join(shlex.quote(w) for w in words)
+
+
+def _plans(req: TableRequest, variant: Variant):
+    from artifacts.codehash import CodeHasher
+
+    from .config import load_config
+    from .plan import plan
+    from .registry import load_table
+
+    table = req.table or load_table()
+    try:
+        loaded = load_config(req.config, [*req.sets, *variant.overrides],
+                             model=table.config_model, default=table.profile)
+    except ConfigError as e:
+        raise ConfigError(f"variant {variant.name!r}: {e}") from None
+    plans = plan(loaded.config, table, CodeHasher(req.store.code_cache))
+    if "score" not in plans:
+        raise PipelineError(f"variant {variant.name!r}: the config has no enabled 'score' stage")
+    return table, loaded, plans
+
+
+def collect(req: TableRequest, variants: Sequence[Variant], *, run: bool = False
+            ) -> list[VariantResult]:
+    """Each variant's scores.json from the store; with `run`, compute missing ones first (a
+    variant that fails is reported and the others still run)."""
+    from .plan import enabled_stages, select
+    from .runner import Runner
+
+    # Plan every variant first: a config error stops the command before anything runs.
+    planned = [(v, *_plans(req, v)) for v in variants]
+    results = []
+    for v, table, loaded, plans in planned:
+        res = VariantResult(v, key=plans["score"].key)
+        results.append(res)
+        if run and not req.store.has("score", res.key):
+            req.echo(f"variant {res.variant.name}: {' '.join(res.variant.overrides) or '(base)'}")
+            to_run, needed = select(enabled_stages(loaded.config, table), until="score")
+            try:
+                Runner(req.store, loaded.config, table, plans, echo=req.echo).run(to_run, needed)
+            except PipelineError as e:
+                res.error = str(e)
+                req.echo(f"variant {res.variant.name} failed: {e}")
+                continue
+        if req.store.has("score", res.key):
+            path = req.store.load("score", res.key).file("scores.json")
+            res.scores = json.loads(path.read_text(encoding="utf-8"))
+    return results
+
+
+# -- rendering -----------------------------------------------------------------------------------
+
+def _fmt(v: Any, digits: int) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def _best(values: list[Any], digits: int, higher: bool) -> set[int]:
+    """Indices of the best value (ties at the shown precision all win); none for < 2 values."""
+    shown = {i: round(v, digits) for i, v in enumerate(values) if v is not None}
+    if len(shown) < 2:
+        return set()
+    target = max(shown.values()) if higher else min(shown.values())
+    return {i for i, v in shown.items() if v == target}
+
+
+def prior_columns(results: Sequence[VariantResult]) -> list[tuple[str, dict[str, Any]]]:
+    """(label, scores.json) whose `prior` baseline to show: one per distinct prior caption
+    (in practice one per caption format), labelled by its format."""
+    seen: dict[tuple[str, str], VariantResult] = {}
+    for r in results:
+        if r.scores is not None:
+            caption = (r.scores.get("prior_definition") or {}).get("caption", "")
+            seen.setdefault((r.scores.get("format", "?"), caption), r)
+    formats = [f for f, _ in seen]
+    return [(f"prior ({fmt})" if formats.count(fmt) == 1 else f"prior ({fmt}, {r.variant.name})",
+             r.scores) for (fmt, _), r in seen.items()]
+
+
+def render_markdown(results: Sequence[VariantResult], req: TableRequest) -> str:
+    present = [r for r in results if r.scores is not None]
+    priors = prior_columns(present)
+    heads = [f"**{r.variant.name}**" for r in present] + [f"*{label}*" for label, _ in priors]
+    lines = ["# Table I — detection metrics across configurations", "",
+             "Caption-as-detection metrics of each configuration's `score` artifact on its "
+             "scored (test) frames, in the layout of the paper's Table I. Bold = best "
+             "configuration per row (prior columns excluded). — = not defined (azimuth MAE of "
+             "prose captions, which state sectors, not degrees; precision and hallucination "
+             "without predictions). Metric definitions: docs/captions.md.", ""]
+    if present:
+        lines += ["| | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|",
+                  "| *format* | " + " | ".join(
+                      [r.scores.get("format", "?") for r in present] +
+                      [s.get("format", "?") for _, s in priors]) + " |"]
+        for label, key, digits, higher in ROWS:
+            values = [r.scores["overall"].get(key) for r in present]
+            best = _best(values, digits, higher)
+            cells = [f"**{_fmt(v, digits)}**" if i in best else _fmt(v, digits)
+                     for i, v in enumerate(values)]
+            cells += [_fmt(s["baselines"]["prior"].get(key), digits) for _, s in priors]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines += ["| Frames | " + " | ".join(
+                      [str(r.scores["overall"].get("n_frames")) for r in present] +
+                      [str(s["baselines"]["prior"].get("n_frames")) for _, s in priors]) + " |",
+                  "| Parse failures | " + " | ".join(
+                      [_fmt(r.scores["overall"].get("parse_failure_rate"), 3) for r in present]
+                      + ["—"] * len(priors)) + " |", ""]
+        lines += _weather_table(present, priors)
+        lines += ["## Configurations", ""]
+        for r in present:
+            swap = r.scores.get("swap_test") or {}
+            swap_text = ("" if "changed_fraction_zeros" not in swap else
+                         f"; swap test: {_fmt(swap['changed_fraction_zeros'], 2)} of captions "
+                         f"change with a zeroed input")
+            lines.append(f"* **{r.variant.name}** — {r.variant.description or 'custom'}: "
+                         f"`{' '.join(r.variant.overrides) or '(base config)'}` · score "
+                         f"`{r.key[:12]}`{swap_text}")
+        for label, s in priors:
+            d = s.get("prior_definition") or {}
+            lines.append(f"* *{label}* — the most frequent non-empty train caption pattern "
+                         f"(decision 0049): `{d.get('caption', '?')}`; train frames with an "
+                         f"empty caption: {_fmt(d.get('train_empty_rate'), 3)}")
+        lines.append("")
+    else:
+        lines += ["No configuration has a score artifact in this store yet.", ""]
+    absent = [r for r in results if r.scores is None]
+    if absent:
+        lines += ["## Not computed", ""]
+        for r in absent:
+            why = f" (failed: {r.error.splitlines()[0]})" if r.error else ""
+            lines.append(f"* **{r.variant.name}**{why}: `{req.run_command(r.variant)}`")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _weather_table(present, priors) -> list[str]:
+    weathers = list(dict.fromkeys(w for r in present for w in r.scores.get("per_weather", {})))
+    heads = [r.variant.name for r in present] + [label for label, _ in priors]
+    lines = ["## Per weather: Class F1 / hallucination", "",
+             "| Weather | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+    for w in weathers:
+        cells = []
+        for m in [r.scores.get("per_weather", {}).get(w) for r in present] + \
+                 [s.get("baselines_per_weather", {}).get("prior", {}).get(w) for _, s in priors]:
+            cells.append("—" if not m else
+                         f"{_fmt(m.get('f1'), 3)} / {_fmt(m.get('hallucination'), 3)}")
+        lines.append(f"| {w} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) -> list[Path]:
+    """table1.md, table1.json and (with any variant present) table1_weather.png in out_dir."""
+    from stages.captioning.jsonl import write_json, write_text
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "table1.md", out_dir / "table1.json"]
+    write_text(written[0], render_markdown(results, req))
+    present = [r for r in results if r.scores is not None]
+    priors = prior_columns(present)
+    write_json(written[1], {
+        "variants": [{"name": r.variant.name, "overrides": list(r.variant.overrides),
+                      "state": r.state, "score_key": r.key, "error": r.error,
+                      "format": None if r.scores is None else r.scores.get("format"),
+                      "overall": None if r.scores is None else r.scores["overall"],
+                      "per_weather": None if r.scores is None else r.scores.get("per_weather")}
+                     for r in results],
+        "priors": [{"label": label, "definition": s.get("prior_definition"),
+                    "overall": s["baselines"]["prior"],
+                    "per_weather": s.get("baselines_per_weather", {}).get("prior")}
+                   for label, s in priors]})
+    if present:
+        from stages.captioning.figures import variant_weather_bars
+
+        path = out_dir / "table1_weather.png"
+        variant_weather_bars({r.variant.name: r.scores.get("per_weather", {}) for r in present},
+                             {label: s.get("baselines_per_weather", {}).get("prior", {})
+                              for label, s in priors}, path)
+        written.append(path)
+    return written

@@ -13,7 +13,8 @@ class FinetuneConfig(Section):
     lora_dropout: float = 0.0
     epochs: int = 8                     # demo defaults (tiny LM, CPU); paper: override
     batch_size: int = 16                # global batch (split over nproc ranks)
-    lr: float = 2e-3                    # decision 0084; a 3B model wants ~2e-4
+    lr: float = 2e-3                    # LoRA; decision 0084; a 3B model wants ~2e-4
+    projector_lr: float | None = None   # projector (+ camera encoder); None = lr (decision 0085)
     warmup_frac: float = 0.05           # linear warmup, then cosine decay to 0
     grad_clip: float = 1.0
     gradient_checkpointing: bool = False  # paper profile: on, so the 3B model fits one GPU

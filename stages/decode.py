@@ -1,11 +1,11 @@
 """`decode`: batched greedy captions for the test split, and the paper's swap test.
 
-`predictions.jsonl` holds `{"frame_id", "text"}` per test frame. With `swap_test`, the encoder
-tokens are replaced by zeros (`predictions_zeros.jsonl`) and by Gaussian noise with the real
-tokens' mean and spread (`predictions_noise.jsonl`) before the projector: if the captions do not
-change, the model ignores the radar (the failure mode the paper's output LayerNorm fixes). The
-substitution is at the encoder output, after which the projector and its LayerNorm run as usual,
-so the swapped tokens keep the scale the VLM was trained on and only their content is gone.
+`predictions.jsonl` holds `{"frame_id", "text"}` per test frame. With `swap_test`, the radar
+input tensor is replaced by zeros (`predictions_zeros.jsonl`) and by N(0, 1) noise
+(`predictions_noise.jsonl`), the inputs being standardised, and then run through the frozen
+encoder and the trained projector as usual (the paper: "substituting zeros or random noise for
+the radar tensor"; decision 0083). If the captions do not change, the model ignores the radar,
+the failure mode the paper's output LayerNorm fixes. The camera baseline swaps its image.
 """
 from __future__ import annotations
 
@@ -22,9 +22,8 @@ from stages.common.progress import track
 
 def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
         vlm: VlmConfig) -> dict:
-    import torch
-
     from stages.vlm.data import caption_format, read_captions, split
+    from stages.vlm.features import SUBSTITUTES, encode
 
     caps = inputs["captions"]
     fmt = caption_format(caps)
@@ -32,40 +31,51 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
     if not test:
         raise ValueError(f"{caps.file('captions.jsonl')}: no test-split captions")
     frame_ids = [r["frame_id"] for r in test]
-    captioner, tok, features = load_model_and_features(inputs, vlm, frame_ids, scratch)
+    captioner, tok, encoder, frames, features = load_model(inputs, vlm, frame_ids, scratch)
 
     out.mkdir(parents=True, exist_ok=True)
     runs = {"predictions.jsonl": features}
-    if cfg.swap_test:
-        g = torch.Generator().manual_seed(cfg.seed)
-        noise = torch.randn(features.shape, generator=g) * features.std() + features.mean()
-        runs["predictions_zeros.jsonl"] = torch.zeros_like(features)
-        runs["predictions_noise.jsonl"] = noise
+    if cfg.swap_test:  # the radar (or camera) input tensor replaced, then encoded as usual
+        for kind in SUBSTITUTES:
+            runs[f"predictions_{kind}.jsonl"] = encode(encoder, frames, f"decode: {kind} input",
+                                                       substitute=kind, seed=cfg.seed)
     norms = {}
     for name, feats in runs.items():
         tokens = project(captioner, feats, cfg.batch_size)
         if name == "predictions.jsonl":
             norms["token_norm_projector"] = float(tokens.float().norm(dim=-1).mean())
         texts = generate(captioner, tok, tokens, cfg, name)
-        with open(out / name, "w", encoding="utf-8") as f:
-            for fid, text in zip(frame_ids, texts):
-                f.write(json.dumps({"frame_id": fid, "text": text}) + "\n")
+        write_predictions(out / name, frame_ids, texts)
     emb = captioner.lm.get_input_embeddings().weight
     norms["token_norm_embedding"] = float(emb.detach().float().norm(dim=-1).mean())
     return {"format": fmt, "n_frames": len(frame_ids), **norms, "files": sorted(runs)}
 
 
-def load_model_and_features(inputs: Mapping[str, Artifact], vlm: VlmConfig,
-                            frame_ids: list[str], scratch: Path):
-    """The fine-tuned captioner (adapter checked complete) and the test frames' encoder tokens."""
-    import torch
+def write_predictions(path: Path, frame_ids: list[str], texts: list[str]) -> None:
+    """`{"frame_id", "text"}` lines, written to a temporary name and renamed (atomic)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for fid, text in zip(frame_ids, texts):
+            f.write(json.dumps({"frame_id": fid, "text": text}) + "\n")
+    tmp.replace(path)
+
+
+def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[str],
+               scratch: Path):
+    """(captioner, tokenizer, encoder, input frames, encoder tokens) for the test frames.
+
+    The captioner is the fine-tuned one (adapter checked complete); the encoder is the one in
+    front of its projector (the frozen Stage 1 radar encoder, or the trained camera ResNet),
+    kept so the swap test can run substituted inputs through it."""
     from safetensors.torch import load_file
 
-    from stages.finetune import camera_records, device, encode_radar
+    from stages.finetune import (camera_records, device, encode_radar,
+                                 radar_encoder_and_frames)
     from stages.nn.camera_encoder import CameraEncoder
     from stages.nn.projector import Projector
     from stages.training.checkpoint import load_align
     from stages.vlm.captioner import RadarCaptioner
+    from stages.vlm.features import encode
     from stages.vlm.loading import load_vlm, vlm_dirs
     from stages.vlm.lora import load_adapter
 
@@ -76,6 +86,7 @@ def load_model_and_features(inputs: Mapping[str, Artifact], vlm: VlmConfig,
     align_dir = inputs["align"].path
     if ft_config["encoder"] == "radar":
         _, projector, _ = load_align(align_dir)
+        encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
         features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors"))
     else:
         from stages.training.data import CameraFrames
@@ -86,14 +97,12 @@ def load_model_and_features(inputs: Mapping[str, Artifact], vlm: VlmConfig,
         encoder.load_state_dict(load_file(str(ft.file("encoder.safetensors"))))
         encoder.eval()
         projector = Projector(encoder.dim, vlm.hidden_size, norm)
-        cams = CameraFrames(camera_records(inputs["ingest"], frame_ids), ft_config["camera_size"])
-        with torch.no_grad():
-            features = torch.cat([encoder(torch.stack([cams[i] for i in range(s, min(s + 32, len(cams)))]))
-                                  for s in range(0, len(cams), 32)])
+        frames = CameraFrames(camera_records(inputs["ingest"], frame_ids), ft_config["camera_size"])
+        features = encode(encoder, frames, "decode: encoding camera")
     projector.load_state_dict(load_file(str(ft.file("projector.safetensors"))))
     captioner = RadarCaptioner(lm, projector, tok, ft_config["format"], features.shape[1])
     captioner.eval()
-    return captioner.to(device()), tok, features
+    return captioner.to(device()), tok, encoder.to(device()), frames, features
 
 
 def _load(path: Path):

@@ -23,8 +23,6 @@ from schemas.finetune import FinetuneConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import track
 
-ENCODE_BATCH = 32
-
 
 def run(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
         vlm: VlmConfig) -> dict:
@@ -69,24 +67,26 @@ def encode_radar(inputs: Mapping[str, Artifact], frame_ids: list[str], cache: Pa
     """Frozen Stage 1 encoder tokens (N, T, 512) for `frame_ids`, computed once into `cache`."""
     if cache.is_file():
         return cache
-    import torch
+    from stages.training.checkpoint import save_tensors_atomic
+    from stages.vlm.features import encode
 
-    from stages.training.checkpoint import load_align, save_tensors_atomic
+    encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
+    tokens = encode(encoder, frames, "finetune: encoding radar")
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    save_tensors_atomic(cache, {"tokens": tokens})
+    return cache
+
+
+def radar_encoder_and_frames(inputs: Mapping[str, Artifact], frame_ids: list[str]):
+    """The frozen Stage 1 encoder (eval mode) and the standardised radar inputs of `frame_ids`."""
+    from stages.training.checkpoint import load_align
     from stages.training.data import RadarFrames, load_stats
 
     encoder, _, _ = load_align(inputs["align"].path)
-    project = inputs["project"]
-    frames = RadarFrames(project.path, frame_ids, load_stats(project.file("stats.json")))
+    encoder.requires_grad_(False)
     encoder.eval()
-    tokens = []
-    with torch.no_grad():
-        for start in track(range(0, len(frames), ENCODE_BATCH), "finetune: encoding radar",
-                           total=math.ceil(len(frames) / ENCODE_BATCH)):
-            x = torch.stack([frames[i] for i in range(start, min(start + ENCODE_BATCH, len(frames)))])
-            tokens.append(encoder(x))
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    save_tensors_atomic(cache, {"tokens": torch.cat(tokens)})
-    return cache
+    project = inputs["project"]
+    return encoder, RadarFrames(project.path, frame_ids, load_stats(project.file("stats.json")))
 
 
 def camera_records(ingest: Artifact, frame_ids: list[str]) -> list[dict]:
@@ -189,8 +189,15 @@ def train_job(job: dict) -> dict:
         cams = CameraFrames(job["camera_frames"], cfg.camera_size)
         get = lambda idx: torch.stack([cams[i] for i in idx])  # noqa: E731
     targets = [target_ids(tok, c) for c in job["captions"]]
-    params = [p for p in captioner.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0)
+    # Two learning rates: the LoRA matrices nudge a frozen LM, while the projector (and the
+    # camera baseline's encoder) must carry the sensor's content into it (decision 0085).
+    front = [p for m in (captioner.projector, captioner.encoder) if m is not None
+             for p in m.parameters() if p.requires_grad]
+    lora = [p for p in captioner.lm.parameters() if p.requires_grad]
+    params = lora + front
+    base_lr = [cfg.lr, cfg.projector_lr if cfg.projector_lr is not None else cfg.lr]
+    opt = torch.optim.AdamW([{"params": lora, "lr": base_lr[0]}, {"params": front, "lr": base_lr[1]}],
+                            weight_decay=0.0)
 
     n = len(targets)
     per_epoch = math.ceil(n / cfg.batch_size)
@@ -216,9 +223,8 @@ def train_job(job: dict) -> dict:
         epoch, i = divmod(step, per_epoch)
         order = torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed * 1000 + epoch))
         idx = order[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist()[ctx.rank::ctx.world]
-        for g in opt.param_groups:
-            g["lr"] = cfg.lr * min((step + 1) / warmup,
-                                   0.5 * (1 + math.cos(math.pi * step / total)))
+        for g, lr in zip(opt.param_groups, base_lr):
+            g["lr"] = lr * min((step + 1) / warmup, 0.5 * (1 + math.cos(math.pi * step / total)))
         with autocast:
             loss = captioner(get(idx).to(dev), [targets[j] for j in idx])
         opt.zero_grad(set_to_none=True)

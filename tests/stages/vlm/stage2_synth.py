@@ -69,7 +69,7 @@ def align_artifact(root: Path, hidden: int, output_norm: str = "layernorm", seed
 
     from stages.training.checkpoint import build_align_modules, save_align
 
-    config = {"encoder": {"in_channels": 5, "pool": "avg", "grid": [4, 4], "n_queries": 32},
+    config = {"encoder": {"in_channels": 5, "pool": "avg", "grid": [2, 2], "n_queries": 32},
               "projector": {"in_dim": 512, "hidden": hidden, "output_norm": output_norm},
               "head": {"hidden": hidden, "teacher_dim": 32}}
     torch.manual_seed(seed)
@@ -85,3 +85,51 @@ def write_features(path: Path, tokens) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file({"tokens": tokens.contiguous()}, str(path))
+
+
+def project_artifact(root: Path, records: list[dict], shape=(5, 16, 16), seed: int = 0) -> Artifact:
+    """A `project` artifact (per-sequence radar.zarr + stats.json) for `records`' frames, with
+    a blob per object in channel 0, so the swap test has real radar inputs to replace."""
+    import numpy as np
+    import zarr
+
+    rng = np.random.default_rng(seed)
+    by_seq: dict[str, list[dict]] = {}
+    for r in records:
+        by_seq.setdefault(r["frame_id"].split("/")[0], []).append(r)
+    for seq, recs in by_seq.items():
+        radar = rng.normal(0.0, 1.0, size=(len(recs), *shape)).astype(np.float32)
+        for i, r in enumerate(recs):
+            for o in r["objects"]:
+                radar[i, 0, o["range_m"] * shape[1] // 64, (o["azimuth_deg"] + 53) * shape[2] // 107] += 4
+        g = zarr.open_group(str(root / "parts" / seq / "radar.zarr"), mode="w")
+        g.create_array("radar", shape=radar.shape, chunks=(8, *shape), dtype="float32",
+                       dimension_names=["frame", "channel", "range", "azimuth"])[:] = radar
+        g.create_array("frame_id", shape=(len(recs),), dtype=str,
+                       dimension_names=["frame"])[:] = np.array([r["frame_id"] for r in recs])
+    stats = {"channel": [f"ch{i}" for i in range(shape[0])], "mean": [0.0] * shape[0],
+             "std": [1.0] * shape[0]}
+    (root / "stats.json").write_text(json.dumps(stats))
+    return Artifact("project", "p" * 64, root, {"outputs": {"channels": stats["channel"]}})
+
+
+def camera_ingest_artifact(root: Path, records: list[dict], size=(24, 96)) -> Artifact:
+    """An `ingest` artifact whose frames.jsonl points at stereo PNGs (left eye: one bright
+    square per object, placed by azimuth and range) for the camera baseline."""
+    import numpy as np
+    from PIL import Image
+
+    (root / "cam").mkdir(parents=True, exist_ok=True)
+    h, w = size
+    lines = []
+    for r in records:
+        img = np.zeros((h, w, 3), np.uint8)
+        for o in r["objects"]:
+            x = int((53 - o["azimuth_deg"]) / 106 * (w // 2 - 4))
+            y = min(h - 4, o["range_m"] * h // 64)
+            img[y:y + 4, x:x + 4] = (255, 64 * (1 + CLASSES.index(o["class"])), 0)
+        path = root / "cam" / f"{r['frame_id'].replace('/', '_')}.png"
+        Image.fromarray(img).save(path)
+        lines.append(json.dumps({"frame_id": r["frame_id"], "files": {"camera": str(path)}}))
+    (root / "frames.jsonl").write_text("\n".join(lines) + "\n")
+    return Artifact("ingest", "i" * 64, root, {"outputs": {"n_frames": len(records)}})

@@ -23,16 +23,17 @@ ROOT = Path(__file__).resolve().parents[3]
 
 @pytest.fixture(scope="module")
 def stage_inputs(tiny_vlm):
-    from stage2_synth import align_artifact, encoder_tokens, write_features
+    from stage2_synth import align_artifact, encoder_tokens, project_artifact, write_features
 
     root, cap, records, lm = tiny_vlm
     align = align_artifact(root / "align", 64)
+    project = project_artifact(root / "project", records)
     feats = encoder_tokens(records, n_tokens=4)
     train = [i for i, r in enumerate(records) if r["split"] == "train"]
     test = [i for i, r in enumerate(records) if r["split"] == "test"]
     write_features(root / "ft_scratch" / "features.safetensors", feats[train])
     write_features(root / "dec_scratch" / "features-test.safetensors", feats[test])
-    return root, {"captions": cap, "lm_prior": lm, "align": align}, records
+    return root, {"captions": cap, "lm_prior": lm, "align": align, "project": project}, records
 
 
 def _cfg(**kw):
@@ -60,6 +61,7 @@ def test_finetune_then_decode(stage_inputs):
         rows = [json.loads(line) for line in open(root / "dec" / name)]
         assert [r["frame_id"] for r in rows] == test_ids
         assert all(isinstance(r["text"], str) for r in rows)
+    assert sorted(p.name for p in (root / "dec").iterdir()) == sorted(dec["files"])  # no .tmp
 
 
 def test_adapter_with_missing_key_is_refused(stage_inputs, tmp_path):
@@ -121,3 +123,28 @@ def test_resume_after_kill_matches_uninterrupted_run(stage_inputs):
     a = load_file(str(root / "ft_killed" / "projector.safetensors"))
     b = load_file(str(root / "ft_straight" / "projector.safetensors"))
     assert all(torch.allclose(a[k], b[k], atol=1e-5) for k in a)
+
+
+def test_camera_baseline_end_to_end(stage_inputs, tmp_path):
+    """encoder: camera trains a ResNet-18 + fresh projector (no Stage 1); decode runs it and
+    its swap test replaces the image."""
+    from stage2_synth import camera_ingest_artifact
+
+    from stages import decode, finetune
+
+    root, inputs, records = stage_inputs
+    inputs = {**inputs, "ingest": camera_ingest_artifact(tmp_path / "ingest", records)}
+    cfg = _cfg(encoder="camera", epochs=1, camera_size=(16, 32))
+    out = finetune.run(cfg, inputs, tmp_path / "ft", tmp_path / "ft_scratch", vlm=VLM)
+    assert out["encoder"] == "camera" and out["n_tokens"] == 16
+    counts = out["trainable_params"]
+    assert counts["total"] > counts["lora"] + counts["projector"] + 11_000_000  # the ResNet-18
+    assert (tmp_path / "ft" / "encoder.safetensors").is_file()
+
+    inputs = {**inputs, "finetune": Artifact("finetune", "f" * 64, tmp_path / "ft", {"outputs": out})}
+    dec = decode.run(DecodeConfig(max_new_tokens=6, batch_size=8), inputs, tmp_path / "dec",
+                     tmp_path / "dec_scratch", vlm=VLM)
+    assert dec["n_frames"] == 16 and dec["token_norm_projector"] > 0
+    for name in dec["files"]:
+        rows = [json.loads(line) for line in open(tmp_path / "dec" / name)]
+        assert len(rows) == 16 and all(isinstance(r["text"], str) for r in rows)

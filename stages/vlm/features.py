@@ -1,0 +1,51 @@
+"""Encoder tokens for Stage 2, and the swap test's substituted inputs.
+
+The swap test is the paper's: "substituting zeros or random noise for the radar tensor". The
+substitution is at the encoder's *input* (the standardised radar tensor, or the camera image of
+the camera baseline); the frozen encoder and the trained projector then run as usual (decision
+0083). Inputs are standardised (radar: per channel over the train split; camera: [-1, 1]), so
+zeros are the mean input and N(0, 1) noise has the inputs' scale.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from stages.common.progress import track
+
+ENCODE_BATCH = 32
+SUBSTITUTES = ("zeros", "noise")
+
+
+def encode(encoder, frames: Sequence, label: str, substitute: str | None = None,
+           seed: int = 0, batch_size: int = ENCODE_BATCH):
+    """Tokens (N, T, D) of `frames` (a data set of input tensors) through `encoder` in eval mode.
+
+    `substitute` = "zeros" / "noise" replaces every input tensor by zeros / by seeded N(0, 1)
+    noise of the same shape (the frames are then not read at all)."""
+    import torch
+
+    if substitute not in (None, *SUBSTITUTES):
+        raise ValueError(f"unknown swap-test substitute {substitute!r}: expected one of "
+                         f"{SUBSTITUTES}")
+    n = len(frames)
+    if n == 0:
+        raise ValueError(f"{label}: no frames to encode")
+    shape = tuple(frames[0].shape)
+    gen = torch.Generator().manual_seed(seed)
+    dev = next(encoder.parameters()).device
+    was_training = encoder.training
+    encoder.eval()
+    tokens = []
+    with torch.no_grad():
+        for start in track(range(0, n, batch_size), label, total=math.ceil(n / batch_size)):
+            b = min(batch_size, n - start)
+            if substitute == "zeros":
+                x = torch.zeros((b, *shape))
+            elif substitute == "noise":
+                x = torch.randn((b, *shape), generator=gen)
+            else:
+                x = torch.stack([frames[i] for i in range(start, start + b)])
+            tokens.append(encoder(x.to(dev)).cpu())
+    encoder.train(was_training)
+    return torch.cat(tokens)

@@ -66,6 +66,7 @@ stages:
     - stages/ingest.py
     - stages/kradar/__init__.py
     - stages/kradar/errors.py
+    - stages/kradar/fingerprint.py
     - stages/kradar/geometry.py
     - stages/kradar/labels.py
     - stages/kradar/matfile.py
@@ -144,6 +145,8 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/fingerprint.py
     - stages/teacher.py
     - stages/training/__init__.py
     - stages/training/frames.py
@@ -222,6 +225,7 @@ stages:
     - stages/vlm/captioner.py
     - stages/vlm/checkpoint.py
     - stages/vlm/data.py
+    - stages/vlm/features.py
     - stages/vlm/generate.py
     - stages/vlm/loading.py
     - stages/vlm/lora.py
@@ -271,6 +275,7 @@ stages:
     - stages/vlm/captioner.py
     - stages/vlm/checkpoint.py
     - stages/vlm/data.py
+    - stages/vlm/features.py
     - stages/vlm/generate.py
     - stages/vlm/loading.py
     - stages/vlm/lora.py
@@ -305,6 +310,7 @@ stages:
     - stages/captioning/metrics.py
     - stages/captioning/numbers.py
     - stages/captioning/parse.py
+    - stages/captioning/render.py
     - stages/captioning/report.py
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py

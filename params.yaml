@@ -1,73 +1,116 @@
 # The demo profile (the embedded default of `pipeline run`): the simulator writes the paper's
-# 19 sequences at a reduced geometry and every stage runs on 2 CPU cores with small models.
-# Every key is written out with its default so you can see what there is to change.
+# 19 sequences at a reduced geometry and every stage runs on 2 CPU cores with small models of
+# the same classes as the paper's. Every key is written out with its default so you can see
+# what there is to change (a test keeps this file equal to the schema defaults).
 profile: demo
 
 vlm:                      # the frozen language model (shared by lm_prior/align/finetune/decode)
-  path: null              # null: the small LM trained by lm_prior
-  hidden_size: 128
+  path: null              # null: the small Qwen2.5-VL-class LM trained by lm_prior
+  hidden_size: 128        # H: projector output = the LM's hidden size (2048 for Qwen2.5-VL-3B)
   dtype: float32
 
 simulate:
-  geometry: demo          # full | demo | test
+  geometry: demo          # full (64, 256, 37, 107) | demo (16, 64, 8, 27) | test
   frames_per_sequence: 40
+  frame_stride: 5         # keep every 5th 10 Hz frame: 40 frames span a 20 s drive
   sequences: null         # null: the paper's 19 sequences (Table II)
   seed: 0
+  label_version: v1.0     # v1.0 | v1.0-short | v1.1 | v2.0 | v2.0-oneline | v2.1
+  workers: 2              # processes (one sequence each); the files do not depend on it
 
 ingest:
   source: sim             # sim (the simulate stage's tree) | kradar (ingest.roots)
-  roots: []
+  roots: []               # K-RADAR root folders (source: kradar)
+  geometry: null          # null: from the simulator, or full for kradar
+  dz_m: 0.7               # radar height above the LiDAR frame (not in the calibration file)
   split:                  # the paper's Table II
     train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47]
     val: [5, 7, 23]
     test: [18, 38, 42, 46]
-  on_bad_frame: quarantine
+  on_bad_frame: quarantine  # quarantine | fail
 
 project:
-  channels: 5             # 5 | 66
-  scheduler: threads      # threads | processes | tcp://host:8786
+  channels: 5             # 5 | 66 (66 = every Doppler bin + range + azimuth)
+  scheduler: threads      # threads | processes | tcp://host:8786 (dask.distributed)
   workers: 2
+  inflater: libdeflate    # libdeflate | isal
+  on_bad_frame: fail      # fail | nan
 
 captions:
   format: json            # prose | json
   top_k: 4
   max_range_m: 80.0
   max_abs_azimuth_deg: 53.0
+  json_count: true        # JSON captions lead with "count" (false: the paper's exact shape)
+  prose:
+    none: There are no objects.
+    one: 'There is 1 object: {objects}.'
+    many: 'There are {count} objects. Closest: {objects}.'
+    object: '{article} {cls} {bearing} at {range} m'
+    separator: ', '
 
 teacher:
-  model_path: null        # null: a small SigLIP built from a config
-  grid: [4, 4]
+  model_path: null        # null: a small SigLIP built from `demo` below
+  grid: [4, 4]            # teacher tokens pooled to the radar token grid ([8, 4] for x-attn)
   batch_size: 16
+  splits: [train, val]
+  seed: 0
+  demo: {image_size: 64, patch_size: 8, hidden_size: 64, intermediate_size: 128,
+         num_hidden_layers: 2, num_attention_heads: 2}
 
 align:
   pool: avg               # avg | xattn
-  output_norm: layernorm  # layernorm | none
+  output_norm: layernorm  # layernorm | none (the paper's failure mode)
   epochs: 4
   batch_size: 16
   lr: 0.001
+  weight_decay: 0.01
+  warmup_frac: 0.05
   seed: 0
-  nproc: 1
+  nproc: 1                # > 1: torchrun / DDP (gloo on CPU, NCCL on GPU)
+  workers: 0              # data-loader worker processes
+  checkpoint_every: 50    # steps; a killed run resumes from the last checkpoint
+  fov_max_range_m: 80.0
+  fov_max_abs_azimuth_deg: 53.0
 
 lm_prior:
   enabled: true
-  steps: 300
+  steps: 250
   seed: 0
+  vocab_size: 512
+  layers: 4
+  heads: 4
+  kv_heads: 2
+  batch_size: 32
+  lr: 0.002
 
 finetune:
-  encoder: radar          # radar | camera
+  encoder: radar          # radar | camera (the camera baseline: unfrozen ResNet-18, no Stage 1)
   lora_r: 16
-  epochs: 3
+  lora_alpha: null        # null: 2 * lora_r
+  lora_dropout: 0.0
+  epochs: 8
   batch_size: 16
-  lr: 0.0002
+  lr: 0.002
+  projector_lr: null      # null: same as lr
+  warmup_frac: 0.05
+  grad_clip: 1.0
+  gradient_checkpointing: false
+  checkpoint_steps: 50
+  camera_size: [96, 192]  # camera baseline input (height, width)
   seed: 0
   nproc: 1
 
 decode:
   max_new_tokens: 96
   batch_size: 32
-  swap_test: true
+  swap_test: true         # decode again with the radar input replaced by zeros and by noise
+  seed: 0
 
 score:
   predictions: null       # a predictions JSONL to score instead of decode's output
+  format: null            # null: the captions stage's format
   bootstrap: 1000
+  ci_level: 0.95
   seed: 0
+  qualitative_per_weather: 2

@@ -15,6 +15,11 @@ import numpy as np
 DT_S = 0.1           # K-RADAR is ~10 Hz
 X_MIN, X_MAX = 1.0, 112.0  # the labelled region ahead of the ego vehicle
 GROUND_Z = -0.6      # ground below the radar (radar frame)
+# Static clutter relative to the wall RCS values below. Walls of posts every few metres, each as
+# strong as a car, bury objects in a range-azimuth map; real imaging radars see guard rails and
+# facades mostly as specular (weak off-normal) returns. -12 dB keeps clutter visible but lets
+# an object stand out, which a linear probe on unseen sequences needs (decision 0027).
+CLUTTER_DB = -12.0
 
 # seq -> (road, time, weather, objects per frame): the paper's Table II.
 PAPER_SEQUENCES: dict[int, tuple[str, str, str, float]] = {
@@ -211,7 +216,7 @@ class Traffic:
             pos.append(np.stack([world_x - self.ego_x + jitter * spacing * 0.5,
                                  np.full_like(world_x, y) + (jitter - 0.5) * 0.6,
                                  GROUND_Z + 0.3 + jitter * 1.5], axis=1))
-            rcs.append(10 ** ((dbsm + (jitter - 0.5) * 8) / 10))
+            rcs.append(10 ** ((dbsm + CLUTTER_DB + (jitter - 0.5) * 8) / 10))
         if not pos:
             return np.zeros((0, 3)), np.zeros(0)
         return np.concatenate(pos), np.concatenate(rcs)

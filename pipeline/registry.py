@@ -44,6 +44,15 @@ def _with_lm_prior(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
     return lambda cfg: names + (("lm_prior",) if _lm_prior_enabled(cfg) else ())
 
 
+def _siglip_prior_enabled(cfg: PipelineConfig) -> bool:
+    # A pretrained SigLIP from a local path needs no demo stand-in (paper profile).
+    return cfg.siglip_prior.enabled and cfg.teacher.model_path is None
+
+
+def _teacher_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
+    return ("ingest",) + (("siglip_prior",) if _siglip_prior_enabled(cfg) else ())
+
+
 def _ingest_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
     return ("simulate",) if cfg.ingest.source == "sim" else ()
 
@@ -60,7 +69,9 @@ STAGES: tuple[StageSpec, ...] = (
     StageSpec("captions", "stages.captions", _always("ingest")),
     StageSpec("lm_prior", "stages.lm_prior", _always("captions"), enabled=_lm_prior_enabled,
               extra_sections=("vlm",)),
-    StageSpec("teacher", "stages.teacher", _always("ingest"), partitioned=True),
+    StageSpec("siglip_prior", "stages.siglip_prior", _always("ingest", "captions"),
+              enabled=_siglip_prior_enabled),
+    StageSpec("teacher", "stages.teacher", _teacher_inputs, partitioned=True),
     StageSpec("align", "stages.align", _with_lm_prior("ingest", "project", "teacher"),
               extra_sections=("vlm",)),
     StageSpec("finetune", "stages.finetune",

@@ -14,6 +14,7 @@ from .ingest import IngestConfig
 from .lm_prior import LmPriorConfig
 from .project import ProjectConfig
 from .score import ScoreConfig
+from .siglip_prior import SiglipPriorConfig
 from .simulate import SimulateConfig
 from .teacher import TeacherConfig
 from .vlm import VlmConfig
@@ -26,6 +27,7 @@ class PipelineConfig(Section):
     ingest: IngestConfig = Field(default_factory=IngestConfig)
     project: ProjectConfig = Field(default_factory=ProjectConfig)
     captions: CaptionsConfig = Field(default_factory=CaptionsConfig)
+    siglip_prior: SiglipPriorConfig = Field(default_factory=SiglipPriorConfig)
     teacher: TeacherConfig = Field(default_factory=TeacherConfig)
     align: AlignConfig = Field(default_factory=AlignConfig)
     lm_prior: LmPriorConfig = Field(default_factory=LmPriorConfig)

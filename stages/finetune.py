@@ -166,7 +166,8 @@ def train_job(job: dict) -> dict:
     import torch
 
     from stages.training import ddp
-    from stages.training.checkpoint import load_checkpoint, save_checkpoint, write_json_atomic
+    from stages.training.checkpoint import (load_checkpoint, optimizer_tensors, restore_optimizer,
+                                           save_checkpoint, write_json_atomic)
     from stages.training.seed import seed_everything
     from stages.vlm.checkpoint import restore_trainable_state, save_weights, trainable_state
     from stages.vlm.lora import trainable_parameters
@@ -211,7 +212,7 @@ def train_job(job: dict) -> dict:
         tensors, meta = found
         restore_trainable_state(captioner, {k[6:]: v for k, v in tensors.items()
                                             if k.startswith("model.")}, str(ckpt_dir))
-        _restore_optimizer(opt, tensors)
+        restore_optimizer(opt, tensors)
         start, losses, resumed = meta["step"], meta["losses"], meta["step"]
 
     captioner.train()  # frozen weights stay frozen; train mode enables gradient checkpointing
@@ -236,7 +237,7 @@ def train_job(job: dict) -> dict:
         tokens_seen += sum(len(captioner.prompt) + len(targets[j]) for j in idx)
         if ctx.is_main and ((step + 1) % cfg.checkpoint_steps == 0 or step + 1 == total):
             state = {f"model.{k}": v for k, v in trainable_state(captioner).items()}
-            state.update(_optimizer_tensors(opt))
+            state.update(optimizer_tensors(opt))
             save_checkpoint(ckpt_dir, step + 1, state, {"losses": losses})
     seconds = time.perf_counter() - t0
 
@@ -267,22 +268,6 @@ def train_job(job: dict) -> dict:
 
 def captioner_tokens(captioner) -> int:
     return captioner.prompt.count(captioner.image_pad_id)
-
-
-def _optimizer_tensors(opt) -> dict:
-    return {f"optim.{idx}.{name}": t for idx, s in opt.state_dict()["state"].items()
-            for name, t in s.items()}
-
-
-def _restore_optimizer(opt, tensors: dict) -> None:
-    sd = opt.state_dict()
-    state: dict[int, dict] = {}
-    for key, value in tensors.items():
-        if key.startswith("optim."):
-            _, idx, name = key.split(".", 2)
-            state.setdefault(int(idx), {})[name] = value
-    sd["state"] = state
-    opt.load_state_dict(sd)
 
 
 def _autocast(dtype: str):

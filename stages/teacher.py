@@ -8,6 +8,10 @@ laid back on their patch grid and adaptively average-pooled to `cfg.grid`: 14×1
 16 tokens for the average-pool encoder, 8×4 = 32 for the cross-attention one. Each sequence is
 written to `parts/<seq>/teacher.zarr` (array `tokens` (frame, token, dim) float32, `frame_id`).
 Computed once and cached by the store, never per epoch.
+
+The model is `cfg.model_path` (a pretrained SigLIP, paper profile); else, in the demo, the vision
+tower that the `siglip_prior` stage trained (its input artifact's `vision/`); else a randomly
+initialised tower of size `cfg.demo`.
 """
 from __future__ import annotations
 
@@ -55,6 +59,8 @@ def partitions(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, 
     from stages.kradar.fingerprint import content_identity, root_relative
 
     model = _model_dir_stamp(cfg.model_path) if cfg.model_path else None
+    if _prior_dir(cfg, inputs):
+        model = inputs["siglip_prior"].key  # an artifact key names its content
     out = {}
     for seq, frames in _frames_by_seq(cfg, inputs).items():
         h = hashlib.sha256()
@@ -67,18 +73,25 @@ def partitions(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, 
     return out
 
 
+def _prior_dir(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> str | None:
+    """The demo's trained vision tower (`siglip_prior` input), unless a model path is set."""
+    art = inputs.get("siglip_prior")
+    return str(art.file("vision")) if art is not None and not cfg.model_path else None
+
+
 @functools.lru_cache(maxsize=2)
-def load_model(cfg_json: str):
+def load_model(cfg_json: str, prior_dir: str | None = None):
     """The frozen SigLIP vision tower (eval mode) for a teacher config (as JSON, for caching
-    across partitions in one process)."""
+    across partitions in one process); `prior_dir` is siglip_prior's `vision/` directory."""
     import torch
     from transformers import SiglipVisionConfig, SiglipVisionModel
 
     cfg = TeacherConfig.model_validate_json(cfg_json)
-    if cfg.model_path:
-        path = Path(cfg.model_path)
+    if cfg.model_path or prior_dir:
+        path = Path(cfg.model_path or prior_dir)
         if not (path / "config.json").exists():
-            raise FileNotFoundError(f"teacher.model_path {path}: no config.json (expected a "
+            where = "teacher.model_path" if cfg.model_path else "siglip_prior artifact"
+            raise FileNotFoundError(f"{where} {path}: no config.json (expected a "
                                     f"local SigLIP directory, e.g. google/siglip-base-patch16-224)")
         model = SiglipVisionModel.from_pretrained(str(path), local_files_only=True,
                                                   torch_dtype=torch.float32)
@@ -138,7 +151,8 @@ def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str,
     frames = _frames_by_seq(cfg, inputs).get(name)
     if not frames:
         raise KeyError(f"teacher: sequence {name!r} has no frames in splits {cfg.splits}")
-    model = load_model(cfg.model_dump_json())
+    prior = _prior_dir(cfg, inputs)
+    model = load_model(cfg.model_dump_json(), prior)
     size = model.config.image_size
     dim = model.config.hidden_size
     grid = (int(cfg.grid[0]), int(cfg.grid[1]))
@@ -150,7 +164,7 @@ def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str,
         dtype="float32", dimension_names=["frame", "token", "dim"],
         compressors=zarr.codecs.ZstdCodec(level=3),
         attributes={"coordinates": "frame_id", "grid": list(grid),
-                    "teacher": cfg.model_path or "demo"})
+                    "teacher": cfg.model_path or ("siglip_prior" if prior else "demo")})
     ids = group.create_array("frame_id", shape=(len(frames),), dtype=str,
                              dimension_names=["frame"])
     ids[:] = np.array([rec["frame_id"] for rec in frames])

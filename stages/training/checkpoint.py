@@ -40,20 +40,16 @@ def save_tensors_atomic(path: Path, tensors: dict, metadata: dict[str, str] | No
     os.replace(tmp, path)
 
 
-def training_state(model, optimizer) -> dict:
-    """Model state and AdamW moments as one flat name → tensor dict."""
-    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-    for idx, state in optimizer.state_dict()["state"].items():
-        for name, value in state.items():
-            tensors[f"optim.{idx}.{name}"] = value
-    return tensors
+def optimizer_tensors(optimizer) -> dict:
+    """The optimizer's per-parameter state (AdamW moments, step) as `optim.<idx>.<name>`."""
+    return {f"optim.{idx}.{name}": value
+            for idx, state in optimizer.state_dict()["state"].items()
+            for name, value in state.items()}
 
 
-def restore_training_state(model, optimizer, tensors: dict) -> None:
-    """Inverse of `training_state`. The optimizer's hyper-parameters come from the config (and
-    the learning-rate schedule from the step), so only its per-parameter state is stored."""
-    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")},
-                          strict=True)
+def restore_optimizer(optimizer, tensors: dict) -> None:
+    """Inverse of `optimizer_tensors` (other keys are ignored). Hyper-parameters come from the
+    config (and the learning-rate schedule from the step), so only per-parameter state is kept."""
     sd = optimizer.state_dict()
     state: dict[int, dict] = {}
     for key, value in tensors.items():
@@ -62,6 +58,19 @@ def restore_training_state(model, optimizer, tensors: dict) -> None:
             state.setdefault(int(idx), {})[name] = value
     sd["state"] = state
     optimizer.load_state_dict(sd)
+
+
+def training_state(model, optimizer) -> dict:
+    """Model state and AdamW moments as one flat name → tensor dict."""
+    return {**{f"model.{k}": v for k, v in model.state_dict().items()},
+            **optimizer_tensors(optimizer)}
+
+
+def restore_training_state(model, optimizer, tensors: dict) -> None:
+    """Inverse of `training_state`."""
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")},
+                          strict=True)
+    restore_optimizer(optimizer, tensors)
 
 
 def save_checkpoint(scratch: Path, step: int, tensors: dict, meta: dict) -> None:

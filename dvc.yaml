@@ -37,6 +37,7 @@ stages:
     - schemas/ingest.py
     - stages/__init__.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/progress.py
     - stages/ingest.py
     - stages/kradar/__init__.py
@@ -58,20 +59,17 @@ stages:
     deps:
     - schemas/__init__.py
     - schemas/base.py
-    - schemas/ingest.py
     - schemas/project.py
     - stages/__init__.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/progress.py
-    - stages/ingest.py
     - stages/kradar/__init__.py
     - stages/kradar/errors.py
     - stages/kradar/fingerprint.py
     - stages/kradar/geometry.py
-    - stages/kradar/labels.py
     - stages/kradar/matfile.py
     - stages/kradar/projection.py
-    - stages/kradar/reader.py
     - stages/kradar/zarr_io.py
     - stages/project.py
     - .pipeline/refs/ingest.json
@@ -131,6 +129,34 @@ stages:
     - .pipeline/refs/lm_prior.json:
         cache: false
         persist: true
+  siglip_prior:
+    cmd: pipeline run --only siglip_prior -c params.yaml
+    params:
+    - params.yaml:
+      - siglip_prior
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/siglip_prior.py
+    - schemas/teacher.py
+    - stages/__init__.py
+    - stages/common/__init__.py
+    - stages/common/frames.py
+    - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/fingerprint.py
+    - stages/siglip_prior.py
+    - stages/teacher.py
+    - stages/vlm/__init__.py
+    - stages/vlm/data.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/captions.json
+    outs:
+    - .pipeline/refs/siglip_prior.json:
+        cache: false
+        persist: true
   teacher:
     cmd: pipeline run --only teacher -c params.yaml
     params:
@@ -144,13 +170,13 @@ stages:
     - schemas/teacher.py
     - stages/__init__.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
     - stages/kradar/fingerprint.py
     - stages/teacher.py
-    - stages/training/__init__.py
-    - stages/training/frames.py
     - .pipeline/refs/ingest.json
+    - .pipeline/refs/siglip_prior.json
     outs:
     - .pipeline/refs/teacher.json:
         cache: false
@@ -171,6 +197,7 @@ stages:
     - stages/__init__.py
     - stages/align.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/progress.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
@@ -182,7 +209,6 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
-    - stages/training/frames.py
     - stages/training/seed.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json
@@ -207,6 +233,7 @@ stages:
     - schemas/vlm.py
     - stages/__init__.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/progress.py
     - stages/finetune.py
     - stages/nn/__init__.py
@@ -256,6 +283,7 @@ stages:
     - schemas/vlm.py
     - stages/__init__.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/progress.py
     - stages/decode.py
     - stages/finetune.py

@@ -49,12 +49,24 @@ captions:
     object: '{article} {cls} {bearing} at {range} m'
     separator: ', '
 
+siglip_prior:             # demo only (teacher.model_path null): a small SigLIP trained with the
+  enabled: true           #   sigmoid image-text loss on train camera/prose-caption pairs
+  steps: 300
+  batch_size: 64
+  lr: 0.001
+  weight_decay: 0.05
+  seed: 0
+  vision: {image_size: 64, patch_size: 8, hidden_size: 64, intermediate_size: 128,
+           num_hidden_layers: 2, num_attention_heads: 2}
+  text: {hidden_size: 64, intermediate_size: 128, num_hidden_layers: 2, num_attention_heads: 2,
+         max_length: 48}
+
 teacher:
-  model_path: null        # null: a small SigLIP built from `demo` below
+  model_path: null        # null: the vision tower trained by siglip_prior
   grid: [4, 4]            # teacher tokens pooled to the radar token grid ([8, 4] for x-attn)
   batch_size: 16
   splits: [train, val]
-  seed: 0
+  seed: 0                 # initialises the demo model when siglip_prior is disabled
   demo: {image_size: 64, patch_size: 8, hidden_size: 64, intermediate_size: 128,
          num_hidden_layers: 2, num_attention_heads: 2}
 

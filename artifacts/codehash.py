@@ -94,7 +94,9 @@ class CodeHasher:
             self._roots[top] = None
             for entry in sys.path:
                 base = Path(entry or os.getcwd())
-                if (base / top).is_dir() or (base / f"{top}.py").is_file():
+                # A regular package (or module), as the import system would pick it: a bare
+                # directory of the same name (e.g. tests/stages, a namespace portion) is not it.
+                if (base / top / "__init__.py").is_file() or (base / f"{top}.py").is_file():
                     self._roots[top] = base
                     break
         return self._roots[top]

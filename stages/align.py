@@ -29,7 +29,7 @@ from artifacts.view import Artifact
 from schemas.align import AlignConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import track
-from stages.training.frames import BUS_OR_TRUCK, fov_objects, read_frames
+from stages.common.frames import BUS_OR_TRUCK, fov_objects, read_frames
 
 SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.data)
 
@@ -42,7 +42,7 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
 
     from stages.training.data import load_stats
 
-    frames = read_frames(inputs["ingest"].file("frames.jsonl"))
+    frames = read_frames(inputs["ingest"].path)
     project, teacher = inputs["project"], inputs["teacher"]
 
     def ids_in(art: Artifact, store: str) -> set[str]:

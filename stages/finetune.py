@@ -91,21 +91,15 @@ def radar_encoder_and_frames(inputs: Mapping[str, Artifact], frame_ids: list[str
 
 def camera_records(ingest: Artifact, frame_ids: list[str]) -> list[dict]:
     """ingest's frames.jsonl records (for their camera file) in `frame_ids` order."""
-    path = ingest.file("frames.jsonl")
-    wanted, found = set(frame_ids), {}
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            if line.strip():
-                try:
-                    rec = json.loads(line)
-                    if rec["frame_id"] in wanted:
-                        found[rec["frame_id"]] = {"frame_id": rec["frame_id"],
-                                                  "files": {"camera": rec["files"]["camera"]}}
-                except (json.JSONDecodeError, KeyError, TypeError) as e:
-                    raise ValueError(f"{path}:{n}: bad frame record ({e})") from None
+    from stages.common.frames import read_frames
+
+    found = {rec["frame_id"]: {"frame_id": rec["frame_id"],
+                               "files": {"camera": rec["files"]["camera"]}}
+             for rec in read_frames(ingest.path)}
     missing = [fid for fid in frame_ids if fid not in found]
     if missing:
-        raise ValueError(f"{path}: no camera record for frame {missing[0]!r}")
+        raise ValueError(f"{ingest.file('frames.jsonl')}: no camera record for frame "
+                         f"{missing[0]!r}")
     return [found[fid] for fid in frame_ids]
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from schemas.ingest import IngestConfig
 
-FRAMES_FILE = "frames.jsonl"
+from stages.common.frames import FRAMES_FILE, read_frames  # noqa: F401 (the format's reader)
 QUARANTINE_FILE = "quarantine.jsonl"
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -128,8 +128,3 @@ def _write_jsonl(path: Path, rows: list[dict]) -> None:
             f.write(json.dumps(row) + "\n")
     os.replace(tmp, path)
 
-
-def read_frames(ingest_dir: Path) -> list[dict]:
-    """The frame index of an ingest artifact, in file order."""
-    with open(Path(ingest_dir) / FRAMES_FILE, encoding="utf-8") as f:
-        return [json.loads(line) for line in f if line.strip()]

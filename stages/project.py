@@ -193,7 +193,7 @@ def close_clients() -> None:
 
 
 def _frames_by_seq(ingest_dir: Path) -> dict[int, list[dict]]:
-    from stages.ingest import read_frames
+    from stages.common.frames import read_frames
 
     by_seq: dict[int, list[dict]] = {}
     for frame in read_frames(ingest_dir):

@@ -25,14 +25,14 @@ from pathlib import Path
 from artifacts.view import Artifact
 from schemas.teacher import TeacherConfig
 from stages.common.progress import track
-from stages.training.frames import read_frames
+from stages.common.frames import read_frames
 
 FRAME_CHUNK = 64  # frames per Zarr chunk: one writer (this partition) per chunk
 
 
 def _frames_by_seq(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, list[dict]]:
     by_seq: dict[str, list[dict]] = {}
-    for rec in read_frames(inputs["ingest"].file("frames.jsonl")):
+    for rec in read_frames(inputs["ingest"].path):
         if rec["split"] in cfg.splits:
             by_seq.setdefault(str(rec["seq"]), []).append(rec)
     return by_seq

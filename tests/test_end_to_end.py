@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ["simulate", "ingest", "project", "captions", "lm_prior", "teacher", "align",
+STAGES = ["simulate", "ingest", "project", "captions", "lm_prior", "siglip_prior", "teacher", "align",
           "finetune", "decode", "score"]
 
 

@@ -1,38 +1,59 @@
 # The paper profile: real K-RADAR, full geometry, real checkpoints from local paths (offline),
-# GPU. Same stages and code as the demo; only the config differs. Edit the paths.
+# a GPU. Same stages and code as the demo; only the config differs. Edit the paths, or pass
+# them with -s (e.g. -s 'ingest.roots=[/data/kradar]'). Keys not written here take the schema
+# defaults (see pipeline/profiles/demo.yaml for every key).
 profile: paper
 
 vlm:
-  path: /models/Qwen2.5-VL-3B-Instruct
+  path: /models/Qwen2.5-VL-3B-Instruct   # a local Qwen2.5-VL-3B-Instruct directory
   hidden_size: 2048
-  dtype: bfloat16
+  dtype: bfloat16                        # frozen, loaded in bf16 (the paper: fp16)
 
 ingest:
   source: kradar
-  roots: [/data/kradar]   # placeholder: your K-RADAR root folder(s)
-  split:
+  roots: [/data/kradar]   # your K-RADAR root folder(s), sequence folders 1 ... 58 below them
+  split:                  # the paper's Table II
     train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47]
     val: [5, 7, 23]
     test: [18, 38, 42, 46]
+  on_bad_frame: quarantine  # some tesseracts of sequences 7 and 8 are corrupt (K-Radar #76)
 
 project:
-  channels: 5
-  scheduler: threads
+  channels: 5             # 66 for the paper's 66ch column
+  scheduler: processes    # or tcp://scheduler:8786 for a dask.distributed cluster
+  workers: 8              # inflate-bound: one worker per core; ~0.8 GB RSS each (isal: 0.1 GB)
+  inflater: libdeflate
+  on_bad_frame: nan       # a corrupt tesseract becomes an all-NaN frame listed in the manifest
 
 captions:
   format: json
   top_k: 4
 
 teacher:
-  model_path: /models/siglip-base-patch16-224
+  model_path: /models/siglip-base-patch16-224   # a local google/siglip-base-patch16-224
+  grid: [4, 4]            # [8, 4] with align.pool: xattn (32 queries)
+  batch_size: 64
 
 align:
   pool: avg
   output_norm: layernorm
+  epochs: 30
+  batch_size: 32
+  lr: 0.001
+  workers: 4
 
 finetune:
   encoder: radar
   lora_r: 16
+  epochs: 3
+  batch_size: 8
+  lr: 0.0002
+  gradient_checkpointing: true
+  camera_size: [224, 448]
+
+decode:
+  max_new_tokens: 128
+  batch_size: 32
 
 score:
   predictions: null

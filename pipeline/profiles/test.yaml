@@ -21,6 +21,10 @@ project:
 lm_prior:
   steps: 20
 
+siglip_prior:
+  steps: 10
+  batch_size: 8
+
 align:
   epochs: 1
   batch_size: 4

@@ -130,6 +130,7 @@ def camera_ingest_artifact(root: Path, records: list[dict], size=(24, 96)) -> Ar
             img[y:y + 4, x:x + 4] = (255, 64 * (1 + CLASSES.index(o["class"])), 0)
         path = root / "cam" / f"{r['frame_id'].replace('/', '_')}.png"
         Image.fromarray(img).save(path)
-        lines.append(json.dumps({"frame_id": r["frame_id"], "files": {"camera": str(path)}}))
+        lines.append(json.dumps({"frame_id": r["frame_id"], "split": r.get("split", "train"),
+                                 "files": {"camera": str(path)}}))
     (root / "frames.jsonl").write_text("\n".join(lines) + "\n")
     return Artifact("ingest", "i" * 64, root, {"outputs": {"n_frames": len(records)}})

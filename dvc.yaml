@@ -129,34 +129,6 @@ stages:
     - .pipeline/refs/lm_prior.json:
         cache: false
         persist: true
-  siglip_prior:
-    cmd: pipeline run --only siglip_prior -c params.yaml
-    params:
-    - params.yaml:
-      - siglip_prior
-    deps:
-    - artifacts/__init__.py
-    - artifacts/view.py
-    - schemas/__init__.py
-    - schemas/base.py
-    - schemas/siglip_prior.py
-    - schemas/teacher.py
-    - stages/__init__.py
-    - stages/common/__init__.py
-    - stages/common/frames.py
-    - stages/common/progress.py
-    - stages/kradar/__init__.py
-    - stages/kradar/fingerprint.py
-    - stages/siglip_prior.py
-    - stages/teacher.py
-    - stages/vlm/__init__.py
-    - stages/vlm/data.py
-    - .pipeline/refs/ingest.json
-    - .pipeline/refs/captions.json
-    outs:
-    - .pipeline/refs/siglip_prior.json:
-        cache: false
-        persist: true
   teacher:
     cmd: pipeline run --only teacher -c params.yaml
     params:
@@ -176,7 +148,6 @@ stages:
     - stages/kradar/fingerprint.py
     - stages/teacher.py
     - .pipeline/refs/ingest.json
-    - .pipeline/refs/siglip_prior.json
     outs:
     - .pipeline/refs/teacher.json:
         cache: false

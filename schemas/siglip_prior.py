@@ -21,7 +21,9 @@ class SiglipTextDemoConfig(Section):
 
 
 class SiglipPriorConfig(Section):
-    enabled: bool = True
+    # Off by default: on the demo's simulated camera it converges to near-constant features,
+    # a worse teacher than the random tower (decision 0066).
+    enabled: bool = False
     steps: int = 300
     batch_size: int = 64
     lr: float = 1e-3

@@ -49,8 +49,9 @@ captions:
     object: '{article} {cls} {bearing} at {range} m'
     separator: ', '
 
-siglip_prior:             # demo only (teacher.model_path null): a small SigLIP trained with the
-  enabled: true           #   sigmoid image-text loss on train camera/prose-caption pairs
+siglip_prior:             # optional (teacher.model_path null): a small SigLIP trained with the
+  enabled: false          #   sigmoid image-text loss on train camera/prose-caption pairs;
+                          #   off: it does not yet beat the random tower here (decision 0066)
   steps: 300
   batch_size: 64
   lr: 0.001

@@ -21,7 +21,8 @@ project:
 lm_prior:
   steps: 20
 
-siglip_prior:
+siglip_prior:             # on here, so the end-to-end test exercises it
+  enabled: true
   steps: 10
   batch_size: 8
 

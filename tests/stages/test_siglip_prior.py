@@ -142,12 +142,13 @@ def test_registry_enables_the_prior_only_without_a_model_path():
     from schemas.config import PipelineConfig
 
     spec = DEFAULT_TABLE.spec
-    demo = PipelineConfig()
-    assert spec("siglip_prior").enabled(demo)
-    assert spec("teacher").inputs(demo) == ("ingest", "siglip_prior")
+    on = PipelineConfig(siglip_prior={"enabled": True})
+    assert spec("siglip_prior").enabled(on)
+    assert spec("teacher").inputs(on) == ("ingest", "siglip_prior")
     names = DEFAULT_TABLE.names
     assert names.index("siglip_prior") < names.index("teacher")
-    paper = PipelineConfig(teacher={"model_path": "/models/siglip"})
+    paper = PipelineConfig(siglip_prior={"enabled": True}, teacher={"model_path": "/models/siglip"})
     assert not spec("siglip_prior").enabled(paper) and spec("teacher").inputs(paper) == ("ingest",)
-    off = PipelineConfig(siglip_prior={"enabled": False})
-    assert spec("teacher").inputs(off) == ("ingest",)
+    default = PipelineConfig()  # off by default (decision 0066)
+    assert not spec("siglip_prior").enabled(default)
+    assert spec("teacher").inputs(default) == ("ingest",)

@@ -178,7 +178,15 @@ class Store:
         return Staging(d, stage, key)
 
     def discard(self, staging: Staging) -> None:
-        rmtree(staging.dir)
+        # Rename into the trash first: a writer killed halfway through deleting its staging dir
+        # (owner.json already gone) would otherwise leave a dir that looks freshly created.
+        trash = self.root / "staging" / ".trash" / uuid.uuid4().hex
+        trash.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.rename(staging.dir, trash)
+        except FileNotFoundError:
+            return
+        rmtree(trash)
 
     def clean_staging(self, stage: str, key: str) -> int:
         """Remove this key's staging dirs left by dead writers; returns how many."""

@@ -117,7 +117,8 @@ def test_sigkill_mid_partitioned_stage_resumes_unfinished_partitions(fx):
     assert fx.run("verify").returncode == 0
     # The killed writer's staging dir is gone (removed by the rerun or gc).
     fx.run("gc", "--older-than", "0s")
-    assert not any((fx.store / "staging").glob("*/*"))
+    left = [str(p.relative_to(fx.store)) for p in (fx.store / "staging").glob("*/*")]
+    assert not left, left
 
 
 def test_two_concurrent_runs_compute_each_stage_once(fx):

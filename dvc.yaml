@@ -38,6 +38,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/ingest.py
     - stages/kradar/__init__.py
@@ -63,6 +64,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
     - stages/kradar/errors.py
@@ -90,12 +92,12 @@ stages:
     - schemas/captions.py
     - stages/__init__.py
     - stages/captioning/__init__.py
-    - stages/captioning/jsonl.py
     - stages/captioning/render.py
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py
     - stages/captions.py
     - stages/common/__init__.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - .pipeline/refs/ingest.json
     outs:
@@ -117,6 +119,7 @@ stages:
     - schemas/vlm.py
     - stages/__init__.py
     - stages/common/__init__.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/lm_prior.py
     - stages/vlm/__init__.py
@@ -143,6 +146,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
     - stages/kradar/fingerprint.py
@@ -169,6 +173,7 @@ stages:
     - stages/align.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
@@ -205,6 +210,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/finetune.py
     - stages/nn/__init__.py
@@ -255,6 +261,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/decode.py
     - stages/finetune.py
@@ -305,7 +312,6 @@ stages:
     - stages/captioning/__init__.py
     - stages/captioning/figures.py
     - stages/captioning/heatmap.py
-    - stages/captioning/jsonl.py
     - stages/captioning/metrics.py
     - stages/captioning/numbers.py
     - stages/captioning/parse.py
@@ -313,6 +319,8 @@ stages:
     - stages/captioning/report.py
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py
+    - stages/common/__init__.py
+    - stages/common/jsonl.py
     - stages/score.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json

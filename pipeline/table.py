@@ -269,7 +269,7 @@ def _weather_table(present, priors) -> list[str]:
 
 def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) -> list[Path]:
     """table1.md, table1.json and (with any variant present) table1_weather.png in out_dir."""
-    from stages.captioning.jsonl import write_json, write_text
+    from stages.common.jsonl import write_json, write_text
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

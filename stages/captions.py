@@ -7,7 +7,7 @@ from pathlib import Path
 from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
 from stages.captioning import render
-from stages.captioning.jsonl import InputError, read_jsonl, write_jsonl
+from stages.common.jsonl import InputError, read_jsonl, write_jsonl
 from stages.captioning.vocab import CLASS_WORDS
 from stages.common.progress import track
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from artifacts.view import Artifact
 from schemas.score import ScoreConfig
 from stages.captioning import parse as parsing
-from stages.captioning.jsonl import InputError, read_jsonl, write_json, write_text
+from stages.common.jsonl import InputError, read_jsonl, write_json, write_text
 
 _CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "n_objects",
                  "objects")

@@ -1,1 +1,1 @@
-"""Small utilities shared by stages (progress reporting, seeding)."""
+"""Small utilities shared by stages: progress bars, JSON Lines IO, the frame index."""

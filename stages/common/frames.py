@@ -3,7 +3,6 @@ several stages derive from it. Kept apart from `stages.ingest` so that stages re
 index do not import (and so hash, design.md §4) the K-RADAR reader."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 FRAMES_FILE = "frames.jsonl"
@@ -19,18 +18,14 @@ def fov_objects(rec: dict, max_range_m: float, max_abs_azimuth_deg: float) -> li
 def read_frames(ingest_dir: Path) -> list[dict]:
     """The frame index of an ingest artifact, in file order; a malformed line is an error
     naming the file and line (artifacts can come from a shared remote)."""
+    from stages.common.jsonl import InputError, read_jsonl
+
     path = Path(ingest_dir) / FRAMES_FILE
     frames = []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-                if not isinstance(rec["frame_id"], str) or not isinstance(rec["split"], str):
-                    raise TypeError("frame_id and split must be strings")
-                rec["files"]["camera"]  # noqa: B018 (required key)
-            except (ValueError, KeyError, TypeError) as e:
-                raise ValueError(f"{path}:{lineno}: not a frame record ({e!r})") from None
-            frames.append(rec)
+    for lineno, rec in read_jsonl(path, ("frame_id", "split", "files")):
+        if not isinstance(rec["frame_id"], str) or not isinstance(rec["split"], str):
+            raise InputError(f"{path}:{lineno}: frame_id and split must be strings")
+        if not isinstance(rec["files"], dict) or "camera" not in rec["files"]:
+            raise InputError(f"{path}:{lineno}: files.camera missing")
+        frames.append(rec)
     return frames

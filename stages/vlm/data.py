@@ -1,7 +1,6 @@
 """Reading the captions artifact for Stage 2 (clear errors that name the file and line)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 FORMATS = ("prose", "json")
@@ -9,21 +8,16 @@ FORMATS = ("prose", "json")
 
 def read_captions(path: Path, fmt: str) -> list[dict]:
     """All records of `captions.jsonl`, each checked to carry frame_id, split and `fmt` text."""
+    from stages.common.jsonl import InputError, read_jsonl
+
     if fmt not in FORMATS:
         raise ValueError(f"{path}: caption format {fmt!r} is not one of {FORMATS}")
     records = []
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path}:{n}: not JSON ({e.msg})") from None
-            for key in ("frame_id", "split", fmt):
-                if not isinstance(rec.get(key), str):
-                    raise ValueError(f"{path}:{n}: key {key!r} missing or not a string")
-            records.append(rec)
+    for n, rec in read_jsonl(path):
+        for key in ("frame_id", "split", fmt):
+            if not isinstance(rec.get(key), str):
+                raise InputError(f"{path}:{n}: key {key!r} missing or not a string")
+        records.append(rec)
     return records
 
 

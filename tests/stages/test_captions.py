@@ -8,7 +8,7 @@ import pytest
 from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
 from stages import captions
-from stages.captioning.jsonl import InputError
+from stages.common.jsonl import InputError
 
 FRAMES = [
     {"frame_id": "38/00001", "seq": 38, "split": "test", "weather": "fog",

@@ -10,7 +10,7 @@ from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
 from schemas.score import ScoreConfig
 from stages import captions, score
-from stages.captioning.jsonl import InputError
+from stages.common.jsonl import InputError
 
 KEYS = {"f1", "precision", "recall", "range_mae", "bearing_acc", "azimuth_mae", "hallucination",
         "parse_failure_rate", "n_frames"}

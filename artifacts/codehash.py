@@ -91,15 +91,18 @@ class CodeHasher:
     # -- module resolution (static, via sys.path) ------------------------------------------
     def _root(self, top: str) -> Path | None:
         if top not in self._roots:
-            self._roots[top] = None
-            for entry in sys.path:
-                base = Path(entry or os.getcwd())
-                # A regular package (or module), as the import system would pick it: a bare
-                # directory of the same name (e.g. tests/stages, a namespace portion) is not it.
-                if (base / top / "__init__.py").is_file() or (base / f"{top}.py").is_file():
-                    self._roots[top] = base
-                    break
+            self._roots[top] = _spec_root(top) or self._scan_root(top)
         return self._roots[top]
+
+    @staticmethod
+    def _scan_root(top: str) -> Path | None:
+        for entry in sys.path:
+            base = Path(entry or os.getcwd())
+            # A regular package (or module), as the import system would pick it: a bare
+            # directory of the same name (e.g. tests/stages, a namespace portion) is not it.
+            if (base / top / "__init__.py").is_file() or (base / f"{top}.py").is_file():
+                return base
+        return None
 
     def resolve(self, module: str) -> tuple[Path, bool] | None:
         """(file, is_package) of a project module, or None (not ours, or not a module)."""
@@ -182,3 +185,19 @@ class CodeHasher:
 def combined_hash(modules: dict[str, str]) -> str:
     """One hash over the per-module hashes (what enters the recipe key)."""
     return hashlib.sha256(canonical_json(modules).encode()).hexdigest()
+
+
+def _spec_root(top: str) -> Path | None:
+    """The directory holding top-level package or module `top`, as the import system finds it
+    (so an editable install's meta-path finder counts, not only sys.path). Finding the spec of a
+    top-level name imports nothing."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(top)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.origin or not spec.has_location:
+        return None  # not found, a namespace package, or built-in
+    origin = Path(spec.origin)
+    return origin.parent.parent if origin.name == "__init__.py" else origin.parent

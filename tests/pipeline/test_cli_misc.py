@@ -45,3 +45,22 @@ def test_simulate_calls_the_simulator_contract(monkeypatch, tmp_path):
                     "frames_per_sequence": 2, "seed": 5}
     bad = runner.invoke(app, ["simulate", str(tmp_path), "--sequences", "a,b"])
     assert bad.exit_code == 1
+
+
+def test_installed_cli_finds_stage_code_outside_the_checkout(tmp_path):
+    """An installed `pipeline` (editable installs resolve packages through a meta-path finder,
+    not sys.path) must still hash the stage modules when run from any directory."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PIPELINE_STAGES")}
+    probe = subprocess.run([sys.executable, "-c", "import pipeline"], cwd=tmp_path, env=env,
+                           capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip("the project is not pip-installed in this interpreter")
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "status", "--json",
+                           "--store", str(tmp_path / "store")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "not found on sys.path" not in proc.stderr

@@ -52,12 +52,10 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
 
 
 def write_predictions(path: Path, frame_ids: list[str], texts: list[str]) -> None:
-    """`{"frame_id", "text"}` lines, written to a temporary name and renamed (atomic)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        for fid, text in zip(frame_ids, texts):
-            f.write(json.dumps({"frame_id": fid, "text": text}) + "\n")
-    tmp.replace(path)
+    """`{"frame_id", "text"}` lines (the predictions format score reads), written atomically."""
+    from stages.common.jsonl import write_jsonl
+
+    write_jsonl(path, ({"frame_id": fid, "text": text} for fid, text in zip(frame_ids, texts)))
 
 
 def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[str],

@@ -8,8 +8,6 @@ signature. A full inflate is `project`'s job; a frame that fails there is report
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 from collections import Counter
 from collections.abc import Mapping
@@ -18,6 +16,8 @@ from pathlib import Path
 from schemas.ingest import IngestConfig
 
 from stages.common.frames import FRAMES_FILE, read_frames  # noqa: F401 (the format's reader)
+from stages.common.jsonl import write_jsonl
+
 QUARANTINE_FILE = "quarantine.jsonl"
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -87,8 +87,8 @@ def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
                            "files": {k: str(Path(v).resolve()) for k, v in files.items()},
                            "objects": objects})
 
-    _write_jsonl(out / FRAMES_FILE, frames)
-    _write_jsonl(out / QUARANTINE_FILE, quarantine)
+    write_jsonl(out / FRAMES_FILE, frames)
+    write_jsonl(out / QUARANTINE_FILE, quarantine)
     if quarantine:
         kinds = ", ".join(f"{n} {k}" for k, n in Counter(q["kind"] for q in quarantine).items())
         print(f"ingest: quarantined {len(quarantine)} frame(s) of "
@@ -119,12 +119,4 @@ def _check_camera(path: Path) -> None:
         raise LayoutError("front camera image is missing", str(path)) from None
     if head != _PNG_SIGNATURE:
         raise LayoutError("front camera image is not a PNG", str(path))
-
-
-def _write_jsonl(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        for row in rows:
-            f.write(json.dumps(row) + "\n")
-    os.replace(tmp, path)
 

@@ -8,6 +8,7 @@ stages:
     deps:
     - schemas/__init__.py
     - schemas/base.py
+    - schemas/ingest.py
     - schemas/simulate.py
     - stages/__init__.py
     - stages/common/__init__.py
@@ -132,6 +133,39 @@ stages:
     - .pipeline/refs/lm_prior.json:
         cache: false
         persist: true
+  siglip_prior:
+    cmd: pipeline run --only siglip_prior -c params.yaml
+    params:
+    - params.yaml:
+      - siglip_prior
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/siglip_prior.py
+    - schemas/teacher.py
+    - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
+    - stages/common/__init__.py
+    - stages/common/frames.py
+    - stages/common/jsonl.py
+    - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/camera.py
+    - stages/kradar/camera_corpus.py
+    - stages/kradar/fingerprint.py
+    - stages/kradar/geometry.py
+    - stages/kradar/scene.py
+    - stages/siglip_prior.py
+    - stages/teacher.py
+    - .pipeline/refs/ingest.json
+    outs:
+    - .pipeline/refs/siglip_prior.json:
+        cache: false
+        persist: true
   teacher:
     cmd: pipeline run --only teacher -c params.yaml
     params:
@@ -152,6 +186,7 @@ stages:
     - stages/kradar/fingerprint.py
     - stages/teacher.py
     - .pipeline/refs/ingest.json
+    - .pipeline/refs/siglip_prior.json
     outs:
     - .pipeline/refs/teacher.json:
         cache: false

@@ -69,7 +69,7 @@ STAGES: tuple[StageSpec, ...] = (
     StageSpec("captions", "stages.captions", _always("ingest")),
     StageSpec("lm_prior", "stages.lm_prior", _always("captions"), enabled=_lm_prior_enabled,
               extra_sections=("vlm",)),
-    StageSpec("siglip_prior", "stages.siglip_prior", _always("ingest", "captions"),
+    StageSpec("siglip_prior", "stages.siglip_prior", _always("ingest"),
               enabled=_siglip_prior_enabled),
     StageSpec("teacher", "stages.teacher", _teacher_inputs, partitioned=True),
     StageSpec("align", "stages.align", _with_lm_prior("ingest", "project", "teacher"),

@@ -9,7 +9,7 @@ from .base import Outputs, Section
 class SiglipDemoConfig(Section):
     """A small `SiglipVisionConfig` for the demo profile (no weights can be downloaded)."""
 
-    image_size: int = 64
+    image_size: int = 128          # objects 40 m away are ~3 px wide here, sub-pixel at 64
     patch_size: int = 8
     hidden_size: int = 64
     intermediate_size: int = 128

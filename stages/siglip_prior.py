@@ -1,17 +1,20 @@
-"""`siglip_prior` (demo profile): a small SigLIP, image and text towers, trained with SigLIP's own
-sigmoid image–text loss on train-split (front camera, prose caption) pairs; its vision tower is
-then the frozen `teacher`, loaded through the teacher's real local-directory path.
+"""`siglip_prior` (demo profile): pretrain the small SigLIP vision tower that stands in for the
+paper's pretrained SigLIP teacher; `teacher` then loads it, frozen, through its real
+local-directory path.
 
-A randomly initialised SigLIP is no stand-in for a pretrained one: its patch tokens carry no
-object information that generalises to unseen sequences, so Stage 1 would align the radar to
-scene appearance (decision 0066). Contrastive training on captions that name classes, counts,
-bearings and ranges gives the tokens the semantics the paper's pretrained teacher brings.
+The paper's SigLIP arrives pretrained on web images it never saw paired with K-RADAR, so its
+patch tokens already say what is where. A random tower does not (decision 0066), and a tower
+trained on the dataset's 12 train sequences learns those scenes, not objects (decision 0067).
+So this stage does what web pretraining does, at demo scale: it renders its own broad corpus —
+thousands of random scenes, each with its own road, light, weather and traffic
+(`stages.kradar.camera_corpus`) — and trains the tower to read each scene's caption content
+(object count; counts per class word, per bearing sector and per range band, inside the radar
+FOV) linearly from its mean patch token. No dataset frame is trained on; the dataset's val
+frames only measure how well the tower transfers (`metrics.dataset_val_count_rmse`).
 """
 from __future__ import annotations
 
-import json
 import math
-import re
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -20,153 +23,152 @@ from artifacts.view import Artifact
 from schemas.siglip_prior import SiglipPriorConfig
 from stages.common.progress import track
 
-PAD, UNK = "<pad>", "<unk>"
+RANGE_BANDS = 4  # equal bands over [0, fov_max_range_m]
 
 
-def words(text: str) -> list[str]:
-    """Lower-cased word and punctuation tokens: 'at 26 m.' -> ['at', '26', 'm', '.']."""
-    return re.findall(r"\w+|[^\w\s]", text.lower())
+def target_names(cfg: SiglipPriorConfig) -> list[str]:
+    from stages.captioning.sectors import NAMES
+    from stages.captioning.vocab import WORDS
+
+    band = cfg.fov_max_range_m / RANGE_BANDS
+    return (["count"] + [f"class:{w}" for w in WORDS] + [f"sector:{s}" for s in NAMES]
+            + [f"range:{i * band:g}-{(i + 1) * band:g} m" for i in range(RANGE_BANDS)])
 
 
-def build_vocab(texts: list[str]) -> list[str]:
-    """Deterministic word-level vocabulary: the two specials, then every word, sorted."""
-    return [PAD, UNK] + sorted({w for t in texts for w in words(t)})
+def scene_targets(objects: list[dict], cfg: SiglipPriorConfig) -> list[float]:
+    """What a caption says about a scene, as numbers (the order of `target_names`): objects in
+    the FOV; how many of each class word, in each sector and in each range band."""
+    from stages.captioning.sectors import N_SECTORS, sector_of
+    from stages.captioning.vocab import WORDS, class_word
+
+    fov = [o for o in objects if o["range_m"] <= cfg.fov_max_range_m
+           and abs(o["azimuth_deg"]) <= cfg.fov_max_abs_azimuth_deg]
+    words = [class_word(o["class"]) for o in fov]
+    sectors = [sector_of(o["azimuth_deg"]) for o in fov]
+    bands = [min(int(o["range_m"] / cfg.fov_max_range_m * RANGE_BANDS), RANGE_BANDS - 1)
+             for o in fov]
+    return ([float(len(fov))] + [float(words.count(w)) for w in WORDS]
+            + [float(sectors.count(s)) for s in range(N_SECTORS)]
+            + [float(bands.count(b)) for b in range(RANGE_BANDS)])
 
 
-def encode(text: str, index: Mapping[str, int], max_length: int) -> list[int]:
-    """Word ids cut or right-padded to `max_length`: SigLIP's text tower is trained on fixed-length
-    padded ids without an attention mask and pools the last position."""
-    ids = [index.get(w, index[UNK]) for w in words(text)][:max_length]
-    return ids + [index[PAD]] * (max_length - len(ids))
+def build_tower(cfg: SiglipPriorConfig):
+    from transformers import SiglipVisionConfig, SiglipVisionModel
+
+    return SiglipVisionModel(SiglipVisionConfig(**cfg.vision.model_dump()))
 
 
-def pairs(inputs: Mapping[str, Artifact], split: str) -> list[tuple[str, str]]:
-    """(camera path, prose caption) of every `split` frame, in captions order."""
-    from stages.common.frames import read_frames
-    from stages.vlm.data import read_captions
+def summary(tower, pixels, batch_size: int = 128):
+    """Mean patch token (N, D) of every image: what the linear read-out sees."""
+    import torch
 
-    cameras = {r["frame_id"]: r["files"]["camera"]
-               for r in read_frames(inputs["ingest"].path)}
-    path = inputs["captions"].file("captions.jsonl")
     out = []
-    for rec in read_captions(path, "prose"):
-        if rec["split"] == split:
-            if rec["frame_id"] not in cameras:
-                raise KeyError(f"{path}: frame {rec['frame_id']!r} is not in ingest's frames.jsonl")
-            out.append((cameras[rec["frame_id"]], rec["prose"]))
-    return out
-
-
-def distinct_batches(texts: list[str], size: int, gen) -> list[int]:
-    """A random batch with at most one frame per caption: SigLIP's loss takes every other pair in
-    the batch as a negative, and many frames share a caption ('There are no objects.')."""
-    import torch
-
-    seen, batch = set(), []
-    for i in torch.randperm(len(texts), generator=gen).tolist():
-        if texts[i] not in seen:
-            seen.add(texts[i])
-            batch.append(i)
-            if len(batch) == size:
-                break
-    return batch
-
-
-def build_model(cfg: SiglipPriorConfig, vocab_size: int):
-    from transformers import SiglipConfig, SiglipModel
-
-    v, t = cfg.vision, cfg.text
-    if t.hidden_size != v.hidden_size:
-        raise ValueError(f"siglip_prior.text.hidden_size ({t.hidden_size}) must equal "
-                         f"siglip_prior.vision.hidden_size ({v.hidden_size}): SigLIP compares "
-                         f"the two pooled embeddings directly")
-    config = SiglipConfig(
-        vision_config=v.model_dump(),
-        text_config={"vocab_size": vocab_size, "hidden_size": t.hidden_size,
-                     "intermediate_size": t.intermediate_size,
-                     "num_hidden_layers": t.num_hidden_layers,
-                     "num_attention_heads": t.num_attention_heads,
-                     "max_position_embeddings": t.max_length,
-                     "pad_token_id": 0, "bos_token_id": None, "eos_token_id": None})
-    return SiglipModel(config)
-
-
-def _loss(model, pixels, ids, batch):
-    return model(input_ids=ids[batch], pixel_values=pixels[batch], return_loss=True).loss
-
-
-def _eval_loss(model, pixels, ids, texts, size, seed) -> float:
-    """Mean held-out loss over a fixed set of distinct-caption batches."""
-    import torch
-
-    if not texts:
-        return float("nan")
-    gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        losses = [_loss(model, pixels, ids, distinct_batches(texts, size, gen)).item()
-                  for _ in range(4)]
-    return sum(losses) / len(losses)
+        for i in range(0, len(pixels), batch_size):
+            x = pixels[i:i + batch_size].float()
+            out.append(tower(pixel_values=x).last_hidden_state.mean(1))
+    return torch.cat(out)
+
+
+def dataset_val(inputs: Mapping[str, Artifact], cfg: SiglipPriorConfig):
+    """(pixel values, object counts) of the dataset's val frames: for measuring transfer only."""
+    import numpy as np
+    import torch
+
+    from stages.common.frames import fov_objects, read_frames
+    from stages.teacher import preprocess
+
+    frames = [r for r in read_frames(inputs["ingest"].path) if r["split"] == "val"]
+    if not frames:
+        return None
+    size = cfg.vision.image_size
+    pixels = torch.from_numpy(np.stack([preprocess(r["files"]["camera"], size) for r in frames]))
+    counts = torch.tensor([len(fov_objects(r, cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg))
+                           for r in frames], dtype=torch.float32)
+    return pixels, counts
 
 
 def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
-    import numpy as np
+    import functools
+    import json
+
     import torch
-    from transformers import SiglipVisionModel
 
-    from stages.teacher import preprocess
+    from stages.kradar.camera_corpus import render_corpus
+    from stages.teacher import pixel_values
 
-    train, val = pairs(inputs, "train"), pairs(inputs, "val")
-    if not train:
-        raise ValueError(f"{inputs['captions'].file('captions.jsonl')}: no train-split captions")
-    vocab = build_vocab([text for _, text in train])
-    index = {w: i for i, w in enumerate(vocab)}
-    size, length = cfg.vision.image_size, cfg.text.max_length
-
-    def tensors(data):
-        # Every image is decoded once (the teacher's exact preprocessing), not once per step.
-        pixels = torch.from_numpy(np.stack([preprocess(cam, size) for cam, _ in data])
-                                  if data else np.zeros((0, 3, size, size), np.float32))
-        ids = torch.tensor([encode(text, index, length) for _, text in data],
-                           dtype=torch.long).reshape(-1, length)
-        return pixels, ids, [text for _, text in data]
-
-    tr_px, tr_ids, tr_texts = tensors(train)
-    va_px, va_ids, va_texts = tensors(val)
+    if cfg.holdout >= cfg.corpus_size:
+        raise ValueError(f"siglip_prior.holdout ({cfg.holdout}) must be smaller than "
+                         f"siglip_prior.corpus_size ({cfg.corpus_size})")
+    geometry = inputs["ingest"].outputs.get("geometry", "demo")
+    t0 = time.perf_counter()
+    images, scenes = render_corpus(
+        geometry, cfg.corpus_size, functools.partial(pixel_values, image_size=cfg.vision.image_size),
+        cfg.seed, cfg.workers,
+        progress=lambda it, total: track(it, "siglip_prior: rendering scenes", total=total))
+    render_s = time.perf_counter() - t0
+    pixels = torch.from_numpy(images)
+    targets = torch.tensor([scene_targets(s, cfg) for s in scenes], dtype=torch.float32)
+    n_train = cfg.corpus_size - cfg.holdout
+    # Standardised targets weigh the rare classes like the count; the statistics are the
+    # training part's only.
+    mean, std = targets[:n_train].mean(0), targets[:n_train].std(0).clamp_min(1e-3)
+    z = (targets - mean) / std
 
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg, len(vocab))
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    tower = build_tower(cfg)
+    head = torch.nn.Linear(cfg.vision.hidden_size, targets.shape[1])
+    params = list(tower.parameters()) + list(head.parameters())
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
-    warmup = max(1, cfg.steps // 20)
-    model.eval()
-    val_first = _eval_loss(model, va_px, va_ids, va_texts, cfg.batch_size, cfg.seed)
-    losses = []
-    t0 = time.perf_counter()
-    model.train()
-    for step in track(range(cfg.steps), "siglip_prior: image-text pretraining"):
+    per_epoch = math.ceil(n_train / cfg.batch_size)
+    total = cfg.epochs * per_epoch
+    warmup = max(1, total // 20)
+
+    def held_out_loss() -> float:
+        tower.eval()
+        with torch.no_grad():
+            return float(((head(summary(tower, pixels[n_train:])) - z[n_train:]) ** 2).mean())
+
+    val_first, losses = held_out_loss(), []
+    t1 = time.perf_counter()
+    tower.train()
+    for step in track(range(total), "siglip_prior: pretraining the vision tower", total=total):
+        if step % per_epoch == 0:
+            order = torch.randperm(n_train, generator=gen)
+        idx = order[(step % per_epoch) * cfg.batch_size:][:cfg.batch_size]
         for g in opt.param_groups:  # linear warmup, cosine decay (as lm_prior)
-            g["lr"] = cfg.lr * min((step + 1) / warmup,
-                                   0.5 * (1 + math.cos(math.pi * step / cfg.steps)))
-        loss = _loss(model, tr_px, tr_ids, distinct_batches(tr_texts, cfg.batch_size, gen))
+            g["lr"] = cfg.lr * min((step + 1) / warmup, 0.5 * (1 + math.cos(math.pi * step / total)))
+        pred = head(tower(pixel_values=pixels[idx].float()).last_hidden_state.mean(1))
+        loss = ((pred - z[idx]) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         losses.append(loss.item())
-    seconds = time.perf_counter() - t0
-    model.eval()
-    val_final = _eval_loss(model, va_px, va_ids, va_texts, cfg.batch_size, cfg.seed)
+    train_s = time.perf_counter() - t1
+    val_final = held_out_loss()
+
+    def count_rmse(px, counts) -> tuple[float, float]:
+        with torch.no_grad():
+            pred = head(summary(tower, px))[:, 0] * std[0] + mean[0]
+        return (float(((pred - counts) ** 2).mean().sqrt()),
+                float(((mean[0] - counts) ** 2).mean().sqrt()))
+
+    hold_rmse, hold_base = count_rmse(pixels[n_train:], targets[n_train:, 0])
+    metrics = {"loss_first": losses[0], "loss_final": sum(losses[-10:]) / len(losses[-10:]),
+               "val_loss_first": val_first, "val_loss_final": val_final,
+               "holdout_count_rmse": hold_rmse, "holdout_count_rmse_mean_baseline": hold_base,
+               "steps": float(total), "render_seconds": render_s, "train_seconds": train_s}
+    val = dataset_val(inputs, cfg)
+    if val is not None:
+        metrics["dataset_val_count_rmse"], metrics["dataset_val_count_rmse_mean_baseline"] = \
+            count_rmse(*val)
 
     # The teacher loads a SiglipVisionModel directory, as it would a pretrained checkpoint.
-    vision = SiglipVisionModel(model.config.vision_config)
-    vision.load_state_dict(model.vision_model.state_dict())
-    vision.eval().save_pretrained(str(out / "vision"))  # safetensors
-    (out / "vocab.json").write_text(json.dumps({"tokens": vocab, "max_length": length}))
-
-    tail = losses[-max(1, len(losses) // 10):]
-    return {"vocab_size": len(vocab), "n_pairs": len(train),
-            "n_params": sum(p.numel() for p in model.parameters()),
-            "metrics": {"loss_first": losses[0] if losses else float("nan"),
-                        "loss_final": sum(tail) / len(tail) if tail else float("nan"),
-                        "val_loss_first": val_first, "val_loss_final": val_final,
-                        "steps": float(cfg.steps), "seconds": seconds}}
+    tower.eval().save_pretrained(str(out / "vision"))  # safetensors
+    (out / "targets.json").write_text(json.dumps(
+        {"names": target_names(cfg), "mean": mean.tolist(), "std": std.tolist()}, indent=1))
+    return {"n_scenes": cfg.corpus_size, "n_targets": int(targets.shape[1]),
+            "n_params": sum(p.numel() for p in tower.parameters()),
+            "mean_objects_per_scene": float(targets[:, 0].mean()), "metrics": metrics}

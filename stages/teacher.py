@@ -110,7 +110,6 @@ def load_model(cfg_json: str, prior_dir: str | None = None):
 
 def preprocess(path: str, image_size: int):
     """Left half of a stereo PNG → SigLIP pixel values (3, S, S) float32 in [-1, 1]."""
-    import numpy as np
     from PIL import Image
 
     try:
@@ -120,9 +119,17 @@ def preprocess(path: str, image_size: int):
             left = im.crop((0, 0, w // 2, h))
     except OSError as e:
         raise OSError(f"cannot read camera image {path}: {e}") from e
+    return pixel_values(left, image_size)
+
+
+def pixel_values(image, image_size: int):
+    """An RGB PIL image → SigLIP pixel values (3, S, S) float32 in [-1, 1]."""
+    import numpy as np
+    from PIL import Image
+
     # Same operations and order as SiglipImageProcessor: resize (bicubic), rescale, normalise.
-    left = left.resize((image_size, image_size), Image.Resampling.BICUBIC)
-    x = np.asarray(left, np.float32) * (1 / 255)
+    image = image.resize((image_size, image_size), Image.Resampling.BICUBIC)
+    x = np.asarray(image, np.float32) * (1 / 255)
     x = (x - 0.5) / 0.5
     return np.ascontiguousarray(x.transpose(2, 0, 1))
 

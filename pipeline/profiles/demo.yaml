@@ -13,7 +13,7 @@ simulate:
   geometry: demo          # full (64, 256, 37, 107) | demo (16, 64, 8, 27) | test
   frames_per_sequence: 40
   frame_stride: 5         # keep every 5th 10 Hz frame: 40 frames span a 20 s drive
-  sequences: null         # null: the paper's 19 sequences (Table II)
+  sequences: null         # null: the paper's 19 sequences (Table II) + 24 extra train ones
   seed: 0
   label_version: v1.0     # v1.0 | v1.0-short | v1.1 | v2.0 | v2.0-oneline | v2.1
   workers: 2              # processes (one sequence each); the files do not depend on it
@@ -23,8 +23,9 @@ ingest:
   roots: []               # K-RADAR root folders (source: kradar)
   geometry: null          # null: from the simulator, or full for kradar
   dz_m: 0.7               # radar height above the LiDAR frame (not in the calibration file)
-  split:                  # the paper's Table II
-    train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47]
+  split:                  # the paper's Table II; the demo adds 101-124 to train (decision 0068)
+    train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47, 101, 102, 103, 104, 105, 106, 107, 108, 109,
+            110, 111, 112, 113, 114, 115, 116, 117, 118, 119, 120, 121, 122, 123, 124]
     val: [5, 7, 23]
     test: [18, 38, 42, 46]
   on_bad_frame: quarantine  # quarantine | fail
@@ -49,26 +50,28 @@ captions:
     object: '{article} {cls} {bearing} at {range} m'
     separator: ', '
 
-siglip_prior:             # optional (teacher.model_path null): a small SigLIP trained with the
-  enabled: false          #   sigmoid image-text loss on train camera/prose-caption pairs;
-                          #   off: it does not yet beat the random tower here (decision 0066)
-  steps: 300
+siglip_prior:             # demo stand-in for SigLIP's web pretraining (teacher.model_path null):
+  enabled: true           #   the vision tower learns caption content on random rendered scenes
+  corpus_size: 4000       # scenes rendered for pretraining; none is a dataset frame
+  holdout: 400
+  epochs: 3
   batch_size: 64
-  lr: 0.001
+  lr: 0.002
   weight_decay: 0.05
   seed: 0
-  vision: {image_size: 64, patch_size: 8, hidden_size: 64, intermediate_size: 128,
+  workers: 2
+  fov_max_range_m: 80.0
+  fov_max_abs_azimuth_deg: 53.0
+  vision: {image_size: 128, patch_size: 8, hidden_size: 64, intermediate_size: 128,
            num_hidden_layers: 2, num_attention_heads: 2}
-  text: {hidden_size: 64, intermediate_size: 128, num_hidden_layers: 2, num_attention_heads: 2,
-         max_length: 48}
 
 teacher:
   model_path: null        # null: the vision tower trained by siglip_prior
   grid: [4, 4]            # teacher tokens pooled to the radar token grid ([8, 4] for x-attn)
   batch_size: 16
   splits: [train, val]
-  seed: 0                 # initialises the demo model when siglip_prior is disabled
-  demo: {image_size: 64, patch_size: 8, hidden_size: 64, intermediate_size: 128,
+  seed: 0                 # initialises a random tower when siglip_prior is disabled
+  demo: {image_size: 128, patch_size: 8, hidden_size: 64, intermediate_size: 128,
          num_hidden_layers: 2, num_attention_heads: 2}
 
 align:

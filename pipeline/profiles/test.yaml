@@ -21,10 +21,13 @@ project:
 lm_prior:
   steps: 20
 
-siglip_prior:             # on here, so the end-to-end test exercises it
-  enabled: true
-  steps: 10
-  batch_size: 8
+siglip_prior:
+  corpus_size: 64
+  holdout: 16
+  epochs: 1
+  batch_size: 16
+  workers: 1
+  vision: {image_size: 32}
 
 align:
   epochs: 1

@@ -24,6 +24,8 @@ import numpy as np
 
 from ..common.progress import track
 from . import camera
+from schemas.ingest import DEMO_EXTRA_TRAIN
+
 from .geometry import Geometry
 from .geometry import geometry as get_geometry
 from .labels import format_label
@@ -57,7 +59,8 @@ def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
     `workers` > 1 simulates sequences in parallel processes; the files do not depend on it.
     """
     geo = get_geometry(geometry)
-    seqs = sorted(PAPER_SEQUENCES) if sequences is None else sorted(set(sequences))
+    seqs = (sorted(PAPER_SEQUENCES) + DEMO_EXTRA_TRAIN if sequences is None
+            else sorted(set(sequences)))
     if frames_per_sequence < 1:
         raise ValueError("frames_per_sequence must be >= 1")
     if frame_stride < 1:

@@ -40,7 +40,7 @@ def test_deterministic_and_independent_of_other_sequences(sim_tree, tmp_path):
 def test_paper_sequences_and_layout(tmp_path):
     summary = simulate_tree(tmp_path / "t", "test", None, 1, seed=0)
     assert summary["sequences"] == [1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 14, 18, 21, 23, 28, 38, 42,
-                                    46, 47]
+                                    46, 47] + list(range(101, 125))  # + the demo's extra train
     seq = reader.read_sequence(46, tmp_path / "t" / "46")
     assert (seq.road, seq.time, seq.weather) == ("highway", "night", "heavysnow")
     calib = (tmp_path / "t" / "46" / "info_calib" / "calib_radar_lidar.txt").read_text()

@@ -17,6 +17,9 @@ class SiglipPriorConfig(Section):
     batch_size: PositiveInt = 64
     lr: float = 2e-3
     weight_decay: float = 0.05
+    # Weight of the two-view term: patch tokens of one scene under two looks (road, light,
+    # weather) are pulled together; 0 renders one view and drops the term.
+    invariance: float = Field(0.1, ge=0)
     seed: int = 0
     workers: PositiveInt = 2          # rendering processes; the corpus does not depend on it
     fov_max_range_m: float = 80.0     # the objects a caption counts (as captions/align)
@@ -26,6 +29,7 @@ class SiglipPriorConfig(Section):
 
 class SiglipPriorOutputs(Outputs):
     n_scenes: int
+    views: int = 1
     n_targets: int
     n_params: int = 0
     mean_objects_per_scene: float = 0.0

@@ -9,8 +9,11 @@ So this stage does what web pretraining does, at demo scale: it renders its own 
 thousands of random scenes, each with its own road, light, weather and traffic
 (`stages.kradar.camera_corpus`) — and trains the tower to read each scene's caption content
 (object count; counts per class word, per bearing sector and per range band, inside the radar
-FOV) linearly from its mean patch token. No dataset frame is trained on; the dataset's val
-frames only measure how well the tower transfers (`metrics.dataset_val_count_rmse`).
+FOV) linearly from its mean patch token. Each scene is rendered twice, the second time under
+another road, light and weather, and the patch tokens of the two views are pulled together
+(`invariance`): the teacher's tokens then describe the objects more than the look of the
+scene, which the radar cannot see. No dataset frame is trained on; the dataset's val frames
+only measure how well the tower transfers (`metrics.dataset_val_count_rmse`).
 """
 from __future__ import annotations
 
@@ -102,9 +105,10 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
                          f"siglip_prior.corpus_size ({cfg.corpus_size})")
     geometry = inputs["ingest"].outputs.get("geometry", "demo")
     t0 = time.perf_counter()
+    views = 2 if cfg.invariance > 0 else 1
     images, scenes = render_corpus(
         geometry, cfg.corpus_size, functools.partial(pixel_values, image_size=cfg.vision.image_size),
-        cfg.seed, cfg.workers,
+        cfg.seed, cfg.workers, views=views,
         progress=lambda it, total: track(it, "siglip_prior: rendering scenes", total=total))
     render_s = time.perf_counter() - t0
     pixels = torch.from_numpy(images)
@@ -128,7 +132,18 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
     def held_out_loss() -> float:
         tower.eval()
         with torch.no_grad():
-            return float(((head(summary(tower, pixels[n_train:])) - z[n_train:]) ** 2).mean())
+            return float(((head(summary(tower, pixels[n_train:, 0])) - z[n_train:]) ** 2).mean())
+
+    def step_loss(idx):
+        """Read-out error on every view, plus how far a scene's patch tokens move when only
+        its road, light and weather change (appearance the radar cannot see)."""
+        b, v = len(idx), pixels.shape[1]
+        tokens = tower(pixel_values=pixels[idx].flatten(0, 1).float()).last_hidden_state
+        readout = ((head(tokens.mean(1)) - z[idx].repeat_interleave(v, 0)) ** 2).mean()
+        if v == 1:
+            return readout
+        tokens = tokens.unflatten(0, (b, v))
+        return readout + cfg.invariance * ((tokens[:, 1:] - tokens[:, :1]) ** 2).mean()
 
     val_first, losses = held_out_loss(), []
     t1 = time.perf_counter()
@@ -139,8 +154,7 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
         idx = order[(step % per_epoch) * cfg.batch_size:][:cfg.batch_size]
         for g in opt.param_groups:  # linear warmup, cosine decay (as lm_prior)
             g["lr"] = cfg.lr * min((step + 1) / warmup, 0.5 * (1 + math.cos(math.pi * step / total)))
-        pred = head(tower(pixel_values=pixels[idx].float()).last_hidden_state.mean(1))
-        loss = ((pred - z[idx]) ** 2).mean()
+        loss = step_loss(idx)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -155,7 +169,7 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
         return (float(((pred - counts) ** 2).mean().sqrt()),
                 float(((mean[0] - counts) ** 2).mean().sqrt()))
 
-    hold_rmse, hold_base = count_rmse(pixels[n_train:], targets[n_train:, 0])
+    hold_rmse, hold_base = count_rmse(pixels[n_train:, 0], targets[n_train:, 0])
     metrics = {"loss_first": losses[0], "loss_final": sum(losses[-10:]) / len(losses[-10:]),
                "val_loss_first": val_first, "val_loss_final": val_final,
                "holdout_count_rmse": hold_rmse, "holdout_count_rmse_mean_baseline": hold_base,
@@ -169,6 +183,6 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
     tower.eval().save_pretrained(str(out / "vision"))  # safetensors
     (out / "targets.json").write_text(json.dumps(
         {"names": target_names(cfg), "mean": mean.tolist(), "std": std.tolist()}, indent=1))
-    return {"n_scenes": cfg.corpus_size, "n_targets": int(targets.shape[1]),
+    return {"n_scenes": cfg.corpus_size, "views": views, "n_targets": int(targets.shape[1]),
             "n_params": sum(p.numel() for p in tower.parameters()),
             "mean_objects_per_scene": float(targets[:, 0].mean()), "metrics": metrics}

@@ -58,6 +58,7 @@ siglip_prior:             # demo stand-in for SigLIP's web pretraining (teacher.
   batch_size: 64
   lr: 0.002
   weight_decay: 0.05
+  invariance: 0.1         # pull a scene's tokens under two looks together (0: one view)
   seed: 0
   workers: 2
   fov_max_range_m: 80.0

@@ -22,10 +22,14 @@ ROAD_TYPES = ("urban", "highway", "alleyway", "university", "mountain")
 MAX_DENSITY = 9.0    # objects per frame, the top of Table II's range (8.6)
 
 
+def random_conditions(rng: np.random.Generator, seq: int) -> Conditions:
+    return Conditions(seq, str(rng.choice(ROAD_TYPES)), str(rng.choice(["day", "night"])),
+                      str(rng.choice(WEATHERS)), float(rng.uniform(0.3, MAX_DENSITY)))
+
+
 def random_scene(rng: np.random.Generator, seq: int) -> tuple[Conditions, list[dict]]:
     """Conditions and the objects (radar-frame truth dicts) of one random scene."""
-    cond = Conditions(seq, str(rng.choice(ROAD_TYPES)), str(rng.choice(["day", "night"])),
-                      str(rng.choice(WEATHERS)), float(rng.uniform(0.3, MAX_DENSITY)))
+    cond = random_conditions(rng, seq)
     traffic = Traffic(cond, rng)
     for _ in range(int(rng.integers(0, 60))):  # let entering traffic fill the road
         traffic.step()
@@ -35,28 +39,35 @@ def random_scene(rng: np.random.Generator, seq: int) -> tuple[Conditions, list[d
 def _render_chunk(args: tuple) -> tuple[np.ndarray, list[list[dict]]]:
     from PIL import Image
 
-    geometry_name, seed, chunk, n, transform = args
+    geometry_name, seed, chunk, n, transform, views = args
     geo = geometry(geometry_name)
     rng = np.random.default_rng([seed, chunk, 67])
     images, scenes = [], []
     for i in range(n):
-        cond, objects = random_scene(rng, 1_000_000 + chunk * CHUNK + i)
-        stereo = camera.render(geo, objects, cond, rng)
-        left = Image.fromarray(np.ascontiguousarray(stereo[:, : stereo.shape[1] // 2]))
-        images.append(np.asarray(transform(left), np.float16))  # float16: half the memory
+        seq = 1_000_000 + chunk * CHUNK + i
+        cond, objects = random_scene(rng, seq)
+        per_view = []
+        for v in range(views):  # the same objects under other roads, light and weather
+            look = cond if v == 0 else random_conditions(rng, seq)
+            stereo = camera.render(geo, objects, look, rng)
+            left = Image.fromarray(np.ascontiguousarray(stereo[:, : stereo.shape[1] // 2]))
+            per_view.append(np.asarray(transform(left), np.float16))  # float16: half the memory
+        images.append(np.stack(per_view))
         scenes.append([{k: o[k] for k in ("class", "range_m", "azimuth_deg")} for o in objects])
     return np.stack(images), scenes
 
 
 def render_corpus(geometry_name: str, n: int, transform: Callable, seed: int, workers: int = 1,
-                  progress=None) -> tuple[np.ndarray, list[list[dict]]]:
-    """`n` random scenes: `transform(left eye as a PIL image)` of each, stacked as float16 (the
-    teacher passes its SigLIP preprocessing), and each scene's objects (class, range_m,
-    azimuth_deg, radar frame). `transform` must be picklable when `workers` > 1."""
+                  progress=None, views: int = 1) -> tuple[np.ndarray, list[list[dict]]]:
+    """`n` random scenes, each rendered `views` times — the same objects, and for views after
+    the first another road, light and weather: `transform(left eye as a PIL image)` of each
+    view, stacked as float16 (n, views, ...) (the teacher passes its SigLIP preprocessing), and
+    each scene's objects (class, range_m, azimuth_deg, radar frame). `transform` must be
+    picklable when `workers` > 1."""
     if n < 1:
         raise ValueError(f"a camera corpus needs at least one scene, not {n}")
     geometry(geometry_name)  # unknown names fail here, not in a worker
-    tasks = [(geometry_name, seed, c, min(CHUNK, n - c * CHUNK), transform)
+    tasks = [(geometry_name, seed, c, min(CHUNK, n - c * CHUNK), transform, views)
              for c in range((n + CHUNK - 1) // CHUNK)]
     wrap = progress or (lambda it, total: it)
     if workers > 1 and len(tasks) > 1:

@@ -18,7 +18,7 @@ from stages import siglip_prior, teacher
 from stages.kradar.camera_corpus import render_corpus
 
 SMALL = {"corpus_size": 96, "holdout": 24, "epochs": 6, "batch_size": 16, "lr": 3e-3,
-         "workers": 1,
+         "workers": 1, "invariance": 0.1,
          "vision": {"image_size": 32, "patch_size": 8, "hidden_size": 32, "intermediate_size": 64,
                     "num_hidden_layers": 1, "num_attention_heads": 2}}
 
@@ -59,7 +59,7 @@ def test_corpus_is_seeded_varied_and_independent_of_workers():
     transform = functools.partial(teacher.pixel_values, image_size=16)
     a, scenes_a = render_corpus("test", 300, transform, seed=3, workers=1)
     b, scenes_b = render_corpus("test", 300, transform, seed=3, workers=2)
-    assert a.shape == (300, 3, 16, 16) and a.dtype == np.float16
+    assert a.shape == (300, 1, 3, 16, 16) and a.dtype == np.float16
     assert np.array_equal(a, b) and scenes_a == scenes_b        # chunks carry their own seeds
     assert -1.0 <= float(a.min()) and float(a.max()) <= 1.0
     c, _ = render_corpus("test", 300, transform, seed=4)
@@ -70,6 +70,16 @@ def test_corpus_is_seeded_varied_and_independent_of_workers():
     assert {"Sedan", "Pedestrian"} <= classes
     with pytest.raises(ValueError, match="unknown geometry"):
         render_corpus("huge", 4, transform, seed=0)
+
+
+def test_second_views_show_the_same_objects_in_another_look():
+    transform = functools.partial(teacher.pixel_values, image_size=16)
+    two, scenes = render_corpus("test", 40, transform, seed=1, views=2)
+    assert two.shape == (40, 2, 3, 16, 16)
+    # another road, light or weather: the views differ, by far more than sensor noise
+    diff = np.abs(two[:, 0].astype(np.float32) - two[:, 1].astype(np.float32)).mean((1, 2, 3))
+    assert np.median(diff) > 0.05
+    assert any(scenes)   # one object list per scene, shared by its views
 
 
 def test_scene_targets_count_what_a_caption_says():
@@ -92,7 +102,7 @@ def test_pretraining_learns_scene_content_and_saves_a_vision_tower(inputs, tmp_p
 
     out, outputs = _run(inputs, tmp_path / "a")
     m = outputs.metrics
-    assert outputs.n_scenes == 96 and outputs.n_targets == 19
+    assert outputs.n_scenes == 96 and outputs.n_targets == 19 and outputs.views == 2
     assert m["loss_final"] < 0.8 * m["loss_first"], m
     assert m["val_loss_final"] < m["val_loss_first"], m              # held-out scenes
     assert {"dataset_val_count_rmse", "dataset_val_count_rmse_mean_baseline"} <= m.keys()
@@ -113,6 +123,25 @@ def test_run_is_deterministic(inputs, tmp_path):
     assert out_a.metrics["loss_final"] == out_b.metrics["loss_final"]
     wa, wb = (load_file(str(p / "vision" / "model.safetensors")) for p in (a, b))
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_the_invariance_term_pulls_two_looks_of_a_scene_together(inputs, tmp_path):
+    """Trained with the two-view term, a tower moves its tokens less between two looks of one
+    scene than the same tower trained without it (0: one view, no term)."""
+    from transformers import SiglipVisionModel
+
+    transform = functools.partial(teacher.pixel_values, image_size=32)
+    pairs, _ = render_corpus("test", 32, transform, seed=99, views=2)
+    x = torch.from_numpy(pairs.astype(np.float32))
+    spread = {}
+    for weight in (0.0, 1.0):
+        out, outputs = _run(inputs, tmp_path / str(weight), invariance=weight)
+        assert outputs.views == (2 if weight else 1)
+        model = SiglipVisionModel.from_pretrained(str(out / "vision")).eval()
+        with torch.no_grad():
+            a, b = (model(pixel_values=x[:, v]).last_hidden_state for v in (0, 1))
+        spread[weight] = float(((a - b) ** 2).mean() / (a.var(0).mean() + 1e-12))
+    assert spread[1.0] < spread[0.0], spread
 
 
 def test_a_holdout_as_large_as_the_corpus_is_a_clear_error(inputs, tmp_path):

@@ -106,7 +106,7 @@ finetune:
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
-  epochs: 8
+  epochs: 16              # the val caption loss still falls at 8 (docs/performance.md)
   batch_size: 16
   lr: 0.002
   projector_lr: null      # null: same as lr

@@ -11,7 +11,7 @@ class FinetuneConfig(Section):
     lora_r: int = 16
     lora_alpha: int | None = None       # None = 2 * lora_r (the paper gives the rank only)
     lora_dropout: float = 0.0
-    epochs: int = 8                     # demo defaults (tiny LM, CPU); paper: override
+    epochs: int = 16                    # demo: chosen by the val caption loss (docs/performance.md)
     batch_size: int = 16                # global batch (split over nproc ranks)
     lr: float = 2e-3                    # LoRA; decision 0084; a 3B model wants ~2e-4
     projector_lr: float | None = None   # projector (+ camera encoder); None = lr (decision 0085)
@@ -30,3 +30,4 @@ class FinetuneOutputs(Outputs):
     encoder: str = "radar"
     n_tokens: int = 16
     trainable_params: dict[str, int] = {}
+    val_losses: list[float] = []     # teacher-forced caption loss on the val split, per epoch

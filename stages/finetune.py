@@ -46,7 +46,8 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
 
     caps = inputs["captions"]
     fmt = caption_format(caps)
-    train = split(read_captions(caps.file("captions.jsonl"), fmt), "train")
+    records = read_captions(caps.file("captions.jsonl"), fmt)
+    train, val = split(records, "train"), split(records, "val")
     if not train:
         raise ValueError(f"{caps.file('captions.jsonl')}: no train-split captions")
     model_dir, tok_dir = vlm_dirs(vlm, inputs)
@@ -54,11 +55,16 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
            "model_dir": str(model_dir), "tokenizer_dir": str(tok_dir),
            "align_dir": str(inputs["align"].path), "format": fmt,
            "frame_ids": [r["frame_id"] for r in train], "captions": [r[fmt] for r in train],
+           "val_frame_ids": [r["frame_id"] for r in val], "val_captions": [r[fmt] for r in val],
            "out": str(out), "scratch": str(scratch)}
     if cfg.encoder == "radar":
         job["features"] = str(encode_radar(inputs, job["frame_ids"], scratch / "features.safetensors"))
+        if val:
+            job["val_features"] = str(encode_radar(inputs, job["val_frame_ids"],
+                                                   scratch / "features_val.safetensors"))
     else:
         job["camera_frames"] = camera_records(inputs["ingest"], job["frame_ids"])
+        job["val_camera_frames"] = camera_records(inputs["ingest"], job["val_frame_ids"])
     scratch.mkdir(parents=True, exist_ok=True)
     return job
 
@@ -165,7 +171,6 @@ def train_job(job: dict) -> dict:
     from stages.training.seed import seed_everything
     from stages.vlm.checkpoint import restore_trainable_state, save_weights, trainable_state
     from stages.vlm.lora import trainable_parameters
-    from stages.vlm.prompts import target_ids
 
     cfg = FinetuneConfig(**job["cfg"])
     ctx = ddp.init_from_env()
@@ -173,17 +178,8 @@ def train_job(job: dict) -> dict:
     captioner, tok = build_captioner(job, trainable=True)
     if ctx.world > 1 and captioner.encoder is not None:
         ddp.convert_batchnorm(captioner.encoder)
-    if cfg.encoder == "radar":
-        from safetensors.torch import load_file
-
-        feats = load_file(job["features"])["tokens"]
-        get = lambda idx: feats[idx]  # noqa: E731
-    else:
-        from stages.training.data import CameraFrames
-
-        cams = CameraFrames(job["camera_frames"], cfg.camera_size)
-        get = lambda idx: torch.stack([cams[i] for i in idx])  # noqa: E731
-    targets = [target_ids(tok, c) for c in job["captions"]]
+    get, targets = sensor_inputs(job, cfg, "", tok)
+    get_val, val_targets = sensor_inputs(job, cfg, "val_", tok)
     # Two learning rates: the LoRA matrices nudge a frozen LM, while the projector (and the
     # camera baseline's encoder) must carry the sensor's content into it (decision 0085).
     front = [p for m in (captioner.projector, captioner.encoder) if m is not None
@@ -200,7 +196,7 @@ def train_job(job: dict) -> dict:
     warmup = max(1, int(cfg.warmup_frac * total))
     ckpt_dir = Path(job["scratch"]) / "ckpt"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    start, losses, resumed = 0, [], 0
+    start, losses, resumed, val_losses = 0, [], 0, []
     found = load_checkpoint(ckpt_dir)
     if found is not None:
         tensors, meta = found
@@ -208,6 +204,7 @@ def train_job(job: dict) -> dict:
                                             if k.startswith("model.")}, str(ckpt_dir))
         restore_optimizer(opt, tensors)
         start, losses, resumed = meta["step"], meta["losses"], meta["step"]
+        val_losses = meta.get("val_losses", [])
 
     captioner.train()  # frozen weights stay frozen; train mode enables gradient checkpointing
     autocast = _autocast(job["vlm"]["dtype"])
@@ -229,10 +226,20 @@ def train_job(job: dict) -> dict:
         opt.step()
         losses.append(loss.item())
         tokens_seen += sum(len(captioner.prompt) + len(targets[j]) for j in idx)
+        if (step + 1) % per_epoch == 0 and val_targets:
+            # Teacher-forced caption loss on the val split after every epoch: the curve to
+            # choose `epochs` by (the test split is for scoring only).
+            val_losses.append(mean_caption_loss(captioner, get_val, val_targets, cfg.batch_size,
+                                                autocast, dev))
+            captioner.train()
+            if ctx.is_main:
+                print(f"finetune: epoch {epoch + 1}/{cfg.epochs} train {loss.item():.4f} "
+                      f"val {val_losses[-1]:.4f}", file=sys.stderr)
         if ctx.is_main and ((step + 1) % cfg.checkpoint_steps == 0 or step + 1 == total):
             state = {f"model.{k}": v for k, v in trainable_state(captioner).items()}
             state.update(optimizer_tensors(opt))
-            save_checkpoint(ckpt_dir, step + 1, state, {"losses": losses})
+            save_checkpoint(ckpt_dir, step + 1, state, {"losses": losses,
+                                                        "val_losses": val_losses})
     seconds = time.perf_counter() - t0
 
     result = None
@@ -248,16 +255,55 @@ def train_job(job: dict) -> dict:
             "lora_r": cfg.lora_r, "camera_size": list(cfg.camera_size),
             "trainable_params": counts})
         k = max(1, len(losses) // 10)
-        result = {"metrics": {"loss_first": sum(losses[:k]) / k, "loss_final": sum(losses[-k:]) / k,
+        best = min(range(len(val_losses)), key=val_losses.__getitem__) if val_losses else -1
+        val_metrics = ({"val_loss_first_epoch": val_losses[0], "val_loss_final": val_losses[-1],
+                        "val_loss_best": val_losses[best], "val_best_epoch": float(best + 1)}
+                       if val_losses else {})
+        result = {"metrics": {**val_metrics,
+                              "loss_first": sum(losses[:k]) / k, "loss_final": sum(losses[-k:]) / k,
                               "steps": float(total), "resumed_from_step": float(resumed),
                               "train_tokens_per_s": tokens_seen * ctx.world / max(seconds, 1e-9),
                               "seconds": seconds},
-                  "format": job["format"], "encoder": cfg.encoder,
+                  "val_losses": val_losses, "format": job["format"], "encoder": cfg.encoder,
                   "n_tokens": captioner_tokens(captioner), "trainable_params": counts}
         write_json_atomic(Path(job["scratch"]) / "result.json", result)
     ddp.barrier(ctx)
     ddp.shutdown()
     return result
+
+
+def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str, tok):
+    """(get(indices) → a batch of sensor inputs, caption target ids) of the job's train
+    (`prefix` "") or val ("val_") frames; a split without frames gives no targets."""
+    import torch
+
+    from stages.vlm.prompts import target_ids
+
+    targets = [target_ids(tok, c) for c in job.get(f"{prefix}captions", [])]
+    if not targets:
+        return None, []
+    if cfg.encoder == "radar":
+        from safetensors.torch import load_file
+
+        feats = load_file(job[f"{prefix}features"])["tokens"]
+        return (lambda idx: feats[idx]), targets
+    from stages.training.data import CameraFrames
+
+    cams = CameraFrames(job[f"{prefix}camera_frames"], cfg.camera_size)
+    return (lambda idx: torch.stack([cams[i] for i in idx])), targets
+
+
+def mean_caption_loss(captioner, get, targets, batch_size: int, autocast, dev) -> float:
+    """Frame-weighted mean of the caption cross-entropy over a split (eval mode, no grad)."""
+    import torch
+
+    captioner.eval()
+    total = 0.0
+    with torch.no_grad(), autocast:
+        for i in range(0, len(targets), batch_size):
+            idx = list(range(i, min(i + batch_size, len(targets))))
+            total += float(captioner(get(idx).to(dev), [targets[j] for j in idx])) * len(idx)
+    return total / len(targets)
 
 
 def captioner_tokens(captioner) -> int:

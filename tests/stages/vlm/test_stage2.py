@@ -148,3 +148,30 @@ def test_camera_baseline_end_to_end(stage_inputs, tmp_path):
     for name in dec["files"]:
         rows = [json.loads(line) for line in open(tmp_path / "dec" / name)]
         assert len(rows) == 16 and all(isinstance(r["text"], str) for r in rows)
+
+
+def test_val_split_caption_loss_is_recorded_every_epoch(stage_inputs):
+    from stage2_synth import encoder_tokens, write_features
+
+    from stages import finetune
+
+    root, inputs, records = stage_inputs
+    train_idx = [i for i, r in enumerate(records) if r["split"] == "train"]
+    val_idx = train_idx[-8:]                      # these train frames become the val split
+    relabelled = [{**r, "split": "val"} if i in val_idx else r for i, r in enumerate(records)]
+    cap_dir = root / "captions_val"
+    cap_dir.mkdir()
+    (cap_dir / "captions.jsonl").write_text("".join(json.dumps(r) + "\n" for r in relabelled))
+    caps = Artifact("captions", "v" * 64, cap_dir, inputs["captions"].manifest)
+    feats = encoder_tokens(records, n_tokens=4)
+    scratch = root / "val_scratch"
+    write_features(scratch / "features.safetensors", feats[train_idx[:-8]])
+    write_features(scratch / "features_val.safetensors", feats[val_idx])
+
+    out = finetune.run(_cfg(epochs=3), {**inputs, "captions": caps}, root / "ft_val", scratch,
+                       vlm=VLM)
+    losses, m = out["val_losses"], out["metrics"]
+    assert len(losses) == 3 and all(v > 0 for v in losses)
+    assert m["val_loss_final"] == losses[-1] and m["val_loss_first_epoch"] == losses[0]
+    assert m["val_loss_best"] == min(losses) and m["val_best_epoch"] == losses.index(min(losses)) + 1
+    assert losses[-1] < losses[0]                 # what it learns holds on unseen frames

@@ -123,6 +123,8 @@ stages:
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/lm_prior.py
+    - stages/training/__init__.py
+    - stages/training/schedule.py
     - stages/vlm/__init__.py
     - stages/vlm/configs.py
     - stages/vlm/data.py
@@ -161,6 +163,8 @@ stages:
     - stages/kradar/scene.py
     - stages/siglip_prior.py
     - stages/teacher.py
+    - stages/training/__init__.py
+    - stages/training/schedule.py
     - .pipeline/refs/ingest.json
     outs:
     - .pipeline/refs/siglip_prior.json:
@@ -220,6 +224,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/schedule.py
     - stages/training/seed.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json
@@ -259,6 +264,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/schedule.py
     - stages/training/seed.py
     - stages/vlm/__init__.py
     - stages/vlm/captioner.py
@@ -311,6 +317,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/schedule.py
     - stages/training/seed.py
     - stages/vlm/__init__.py
     - stages/vlm/captioner.py

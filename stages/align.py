@@ -134,10 +134,9 @@ def alignment_loss(pred, target):
 
 def lr_factor(step: int, total: int, warmup: int) -> float:
     """Linear warm-up over `warmup` steps, then cosine decay to 0 at `total`."""
-    if step < warmup:
-        return (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
-    return 0.5 * (1.0 + math.cos(math.pi * progress))
+    from stages.training.schedule import warmup_then_cosine
+
+    return warmup_then_cosine(step, total, warmup)
 
 
 def datasets(job: dict, split: str):

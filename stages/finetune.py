@@ -168,6 +168,7 @@ def train_job(job: dict) -> dict:
     from stages.training import ddp
     from stages.training.checkpoint import (load_checkpoint, optimizer_tensors, restore_optimizer,
                                            save_checkpoint, write_json_atomic)
+    from stages.training.schedule import warmup_capped_cosine
     from stages.training.seed import seed_everything
     from stages.vlm.checkpoint import restore_trainable_state, save_weights, trainable_state
     from stages.vlm.lora import trainable_parameters
@@ -216,7 +217,7 @@ def train_job(job: dict) -> dict:
         order = torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed * 1000 + epoch))
         idx = order[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist()[ctx.rank::ctx.world]
         for g, lr in zip(opt.param_groups, base_lr):
-            g["lr"] = lr * min((step + 1) / warmup, 0.5 * (1 + math.cos(math.pi * step / total)))
+            g["lr"] = lr * warmup_capped_cosine(step, total, warmup)
         with autocast:
             loss = captioner(get(idx).to(dev), [targets[j] for j in idx])
         opt.zero_grad(set_to_none=True)

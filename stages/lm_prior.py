@@ -8,7 +8,6 @@ checks the radar tokens can override.
 """
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -23,6 +22,7 @@ def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: 
         vlm: VlmConfig) -> dict:
     import torch
 
+    from stages.training.schedule import warmup_capped_cosine
     from stages.vlm.configs import small_config
     from stages.vlm.data import FORMATS, caption_format, read_captions, split
     from stages.vlm.prompts import SCHEMA_PROMPTS, prompt_ids, prompt_text, positions, target_ids
@@ -61,9 +61,8 @@ def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: 
     t0 = time.perf_counter()
     model.train()
     for step in track(range(cfg.steps), "lm_prior: text-only pretraining"):
-        for g in opt.param_groups:  # linear warmup, cosine decay
-            g["lr"] = cfg.lr * min((step + 1) / warmup,
-                                   0.5 * (1 + math.cos(math.pi * step / cfg.steps)))
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * warmup_capped_cosine(step, cfg.steps, warmup)
         idx = torch.randint(len(seqs), (min(cfg.batch_size, len(seqs)),), generator=gen)
         batch = [seqs[i] for i in idx.tolist()]
         length = max(map(len, batch))

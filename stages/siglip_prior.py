@@ -99,6 +99,7 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
 
     from stages.kradar.camera_corpus import render_corpus
     from stages.teacher import pixel_values
+    from stages.training.schedule import warmup_capped_cosine
 
     if cfg.holdout >= cfg.corpus_size:
         raise ValueError(f"siglip_prior.holdout ({cfg.holdout}) must be smaller than "
@@ -152,8 +153,8 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
         if step % per_epoch == 0:
             order = torch.randperm(n_train, generator=gen)
         idx = order[(step % per_epoch) * cfg.batch_size:][:cfg.batch_size]
-        for g in opt.param_groups:  # linear warmup, cosine decay (as lm_prior)
-            g["lr"] = cfg.lr * min((step + 1) / warmup, 0.5 * (1 + math.cos(math.pi * step / total)))
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * warmup_capped_cosine(step, total, warmup)
         loss = step_loss(idx)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -43,9 +43,9 @@ def scene_targets(objects: list[dict], cfg: SiglipPriorConfig) -> list[float]:
     the FOV; how many of each class word, in each sector and in each range band."""
     from stages.captioning.sectors import N_SECTORS, sector_of
     from stages.captioning.vocab import WORDS, class_word
+    from stages.common.frames import fov_objects
 
-    fov = [o for o in objects if o["range_m"] <= cfg.fov_max_range_m
-           and abs(o["azimuth_deg"]) <= cfg.fov_max_abs_azimuth_deg]
+    fov = fov_objects({"objects": objects}, cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg)
     words = [class_word(o["class"]) for o in fov]
     sectors = [sector_of(o["azimuth_deg"]) for o in fov]
     bands = [min(int(o["range_m"] / cfg.fov_max_range_m * RANGE_BANDS), RANGE_BANDS - 1)
@@ -130,10 +130,14 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
     total = cfg.epochs * per_epoch
     warmup = max(1, total // 20)
 
-    def held_out_loss() -> float:
+    def held_out() -> torch.Tensor:
+        """Mean patch tokens of the held-out scenes' first views (eval mode)."""
         tower.eval()
+        return summary(tower, pixels[n_train:, 0])
+
+    def readout_loss(held) -> float:
         with torch.no_grad():
-            return float(((head(summary(tower, pixels[n_train:, 0])) - z[n_train:]) ** 2).mean())
+            return float(((head(held) - z[n_train:]) ** 2).mean())
 
     def step_loss(idx):
         """Read-out error on every view, plus how far a scene's patch tokens move when only
@@ -146,7 +150,7 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
         tokens = tokens.unflatten(0, (b, v))
         return readout + cfg.invariance * ((tokens[:, 1:] - tokens[:, :1]) ** 2).mean()
 
-    val_first, losses = held_out_loss(), []
+    val_first, losses = readout_loss(held_out()), []
     t1 = time.perf_counter()
     tower.train()
     for step in track(range(total), "siglip_prior: pretraining the vision tower", total=total):
@@ -162,23 +166,25 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
         opt.step()
         losses.append(loss.item())
     train_s = time.perf_counter() - t1
-    val_final = held_out_loss()
+    held = held_out()
+    val_final = readout_loss(held)
 
-    def count_rmse(px, counts) -> tuple[float, float]:
+    def count_rmse(summaries, counts) -> tuple[float, float]:
         with torch.no_grad():
-            pred = head(summary(tower, px))[:, 0] * std[0] + mean[0]
+            pred = head(summaries)[:, 0] * std[0] + mean[0]
         return (float(((pred - counts) ** 2).mean().sqrt()),
                 float(((mean[0] - counts) ** 2).mean().sqrt()))
 
-    hold_rmse, hold_base = count_rmse(pixels[n_train:, 0], targets[n_train:, 0])
+    hold_rmse, hold_base = count_rmse(held, targets[n_train:, 0])
     metrics = {"loss_first": losses[0], "loss_final": sum(losses[-10:]) / len(losses[-10:]),
                "val_loss_first": val_first, "val_loss_final": val_final,
                "holdout_count_rmse": hold_rmse, "holdout_count_rmse_mean_baseline": hold_base,
                "steps": float(total), "render_seconds": render_s, "train_seconds": train_s}
     val = dataset_val(inputs, cfg)
     if val is not None:
+        val_pixels, val_counts = val
         metrics["dataset_val_count_rmse"], metrics["dataset_val_count_rmse_mean_baseline"] = \
-            count_rmse(*val)
+            count_rmse(summary(tower, val_pixels), val_counts)
 
     # The teacher loads a SiglipVisionModel directory, as it would a pretrained checkpoint.
     tower.eval().save_pretrained(str(out / "vision"))  # safetensors

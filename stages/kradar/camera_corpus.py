@@ -14,22 +14,20 @@ import numpy as np
 
 from . import camera
 from .geometry import geometry
-from .scene import Conditions, Traffic
+from .scene import Conditions, Traffic, random_conditions
 
 CHUNK = 250  # scenes per worker task; seeds are per chunk, so the corpus ignores `workers`
 WEATHERS = ("normal", "normal", "overcast", "rain", "sleet", "fog", "lightsnow", "heavysnow")
-ROAD_TYPES = ("urban", "highway", "alleyway", "university", "mountain")
-MAX_DENSITY = 9.0    # objects per frame, the top of Table II's range (8.6)
+DENSITY = (0.3, 9.0)  # objects per frame, up to the top of Table II's range (8.6)
 
 
-def random_conditions(rng: np.random.Generator, seq: int) -> Conditions:
-    return Conditions(seq, str(rng.choice(ROAD_TYPES)), str(rng.choice(["day", "night"])),
-                      str(rng.choice(WEATHERS)), float(rng.uniform(0.3, MAX_DENSITY)))
+def _look(rng: np.random.Generator, seq: int) -> Conditions:
+    return random_conditions(rng, seq, WEATHERS, DENSITY)
 
 
 def random_scene(rng: np.random.Generator, seq: int) -> tuple[Conditions, list[dict]]:
     """Conditions and the objects (radar-frame truth dicts) of one random scene."""
-    cond = random_conditions(rng, seq)
+    cond = _look(rng, seq)
     traffic = Traffic(cond, rng)
     for _ in range(int(rng.integers(0, 60))):  # let entering traffic fill the road
         traffic.step()
@@ -48,7 +46,7 @@ def _render_chunk(args: tuple) -> tuple[np.ndarray, list[list[dict]]]:
         cond, objects = random_scene(rng, seq)
         per_view = []
         for v in range(views):  # the same objects under other roads, light and weather
-            look = cond if v == 0 else random_conditions(rng, seq)
+            look = cond if v == 0 else _look(rng, seq)
             stereo = camera.render(geo, objects, look, rng)
             left = Image.fromarray(np.ascontiguousarray(stereo[:, : stereo.shape[1] // 2]))
             per_view.append(np.asarray(transform(left), np.float16))  # float16: half the memory

@@ -100,15 +100,22 @@ class Conditions:
     objects_per_frame: float
 
 
+ROAD_TYPES = ("urban", "highway", "alleyway", "university", "mountain")
+
+
+def random_conditions(rng: np.random.Generator, seq: int, weathers: tuple[str, ...],
+                      density: tuple[float, float]) -> Conditions:
+    """Road, light, weather and objects per frame, drawn from `rng` in that order."""
+    return Conditions(seq, str(rng.choice(ROAD_TYPES)), str(rng.choice(["day", "night"])),
+                      str(rng.choice(weathers)), float(rng.uniform(*density)))
+
+
 def conditions(seq: int, seed: int) -> Conditions:
     """Table II for the paper's sequences; other ids get seeded conditions (decision 0024)."""
     if seq in PAPER_SEQUENCES:
         return Conditions(seq, *PAPER_SEQUENCES[seq])
-    rng = np.random.default_rng([seed, seq, 7])
-    road = str(rng.choice(["urban", "highway", "alleyway", "university", "mountain"]))
-    return Conditions(seq, road, str(rng.choice(["day", "night"])),
-                      str(rng.choice(["normal", "overcast", "rain", "fog", "lightsnow"])),
-                      float(rng.uniform(0.5, 6.0)))
+    return random_conditions(np.random.default_rng([seed, seq, 7]), seq,
+                             ("normal", "overcast", "rain", "fog", "lightsnow"), (0.5, 6.0))
 
 
 @dataclass

@@ -93,20 +93,66 @@ def test_failing_stage_names_itself_and_keeps_earlier_artifacts(fx):
     assert debug.returncode == 1 and "Traceback" in debug.stderr
 
 
-def test_sigkill_mid_partitioned_stage_resumes_unfinished_partitions(fx):
-    args = ("-s", "ingest.sequences=[1,2,3,4,5]", "-s", "project.delay_s=0.5")
-    proc = fx.popen("run", *args)
+# Parks a partition of the fixture stage until its process is killed, so the test kills the run
+# at a known point (inside run_partition: staging dir, owner.json and lock fully written) rather
+# than whenever it polls. Killing at a random point could land between the staging dir's mkdir
+# and its owner.json, which the store deliberately keeps for 10 s (it may be a live writer), so
+# `gc --older-than 0s` right after would leave it.
+_HOLD = '''def _hold(name):
+    import os, pathlib
+    hold = os.environ.get("PIPEFX_HOLD")
+    if hold and (pathlib.Path(hold) / name).exists():
+        (pathlib.Path(hold) / f"{name}.held").touch()
+        while True:
+            time.sleep(0.05)
+
+
+def run_partition(cfg, inputs, name, out, scratch):
+    _hold(name)
+'''
+
+
+def test_sigkill_mid_partitioned_stage_resumes_unfinished_partitions(fx, tmp_path):
+    fx.edit("project", "def run_partition(cfg, inputs, name, out, scratch):\n", _HOLD)
+    hold = tmp_path / "hold"
+    hold.mkdir()
+    for name in ("3", "4", "5"):  # partitions 1 and 2 commit; the run parks in the next one
+        (hold / name).touch()
+    args = ("-s", "ingest.sequences=[1,2,3,4,5]")
+    proc = fx.popen("run", *args, PIPEFX_HOLD=str(hold))
     parts = fx.store / "partitions" / "project"
-    deadline = time.monotonic() + 30
-    while len(list(parts.glob("*/manifest.json"))) < 2:
-        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+    staging = fx.store / "staging" / "project"
+
+    def store_state() -> str:
+        staged = sorted(str(p.relative_to(fx.store)) for p in fx.store.glob("staging/*/*"))
+        return (f"held={sorted(p.name for p in hold.glob('*.held'))} "
+                f"manifests={len(list(parts.glob('*/manifest.json')))} staging={staged}")
+
+    # Wait on the run's own progress: two partitions committed and one parked. The deadline only
+    # guards against a hang (each CLI call in these tests already gets 60 s).
+    deadline = time.monotonic() + 180
+    while not (list(hold.glob("*.held")) and len(list(parts.glob("*/manifest.json"))) >= 2):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(f"run did not park in a partition (rc {proc.returncode}; "
+                                 f"{store_state()})\nstdout: {out}\nstderr: {err}")
         time.sleep(0.02)
+    state = store_state()
     proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    out, err = proc.communicate()
+    why = f"at kill: {state}\nstdout: {out}\nstderr: {err}"
+    assert proc.returncode == -signal.SIGKILL, why
+
     done = len(list(parts.glob("*/manifest.json")))
-    assert 2 <= done < 5
+    assert done == 2, why
     assert not (fx.store / "objects" / "project").exists() or \
-        not list((fx.store / "objects" / "project").iterdir())
+        not list((fx.store / "objects" / "project").iterdir()), why
+    # The killed writer left its staging dir behind (so the gc check below is not vacuous).
+    owners = [json.loads((d / "owner.json").read_text())["pid"] for d in staging.glob("*")
+              if (d / "owner.json").is_file()]
+    assert proc.pid in owners, (owners, why)
+
     status = {s["name"]: s["state"] for s in
               json.loads(fx.run("status", "--json", *args).stdout)["stages"]}
     assert status["project"] == "missing"
@@ -118,7 +164,7 @@ def test_sigkill_mid_partitioned_stage_resumes_unfinished_partitions(fx):
     # The killed writer's staging dir is gone (removed by the rerun or gc).
     fx.run("gc", "--older-than", "0s")
     left = [str(p.relative_to(fx.store)) for p in (fx.store / "staging").glob("*/*")]
-    assert not left, left
+    assert not left, (left, why)
 
 
 def test_two_concurrent_runs_compute_each_stage_once(fx):

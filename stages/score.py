@@ -114,6 +114,8 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     if cfg.bootstrap:
         scores["ci"] = {"level": cfg.ci_level, **metrics.bootstrap_all(
             stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level)}
+        scores["vs_prior"] = metrics.paired_difference(stats, prior_stats, weather, seq,
+                                                       cfg.bootstrap, cfg.seed, cfg.ci_level)
     scores["format"] = fmt
     scores["parse_status"] = {s: sum(r.status == s for r in results)
                               for s in (parsing.OK, parsing.PARTIAL, parsing.FAILED)}

@@ -201,6 +201,40 @@ def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: i
             "per_sequence": {s: intervals(r, level) for s, r in reps.items()}}
 
 
+def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, seq: Sequence,
+                      n_boot: int, seed: int, level: float = 0.95,
+                      metric: str = "f1") -> dict:
+    """`metric`(stats) − `metric`(other) on the same frames, with a *paired* bootstrap: every
+    replicate resamples one set of frames (stratified by sequence) for both, so the interval
+    is of the difference itself, not two intervals compared (the prior's F1 is an estimate
+    too). Overall and per weather: {"diff", "ci", "p_better"}, p_better = the share of
+    replicates in which `stats` scores higher."""
+    width = stats.shape[1]
+    reps = stratum_replicates(np.concatenate([stats, other], axis=1), seq, n_boot, seed)
+    weather_of = {str(s): str(w) for s, w in zip(seq, weather)}
+    labels = np.asarray([str(w) for w in weather])
+    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
+
+    def compare(rows: np.ndarray, replicate_sums: np.ndarray) -> dict:
+        point = (metrics_from_sums(stats[rows].sum(0))[metric]
+                 - metrics_from_sums(other[rows].sum(0))[metric])
+        d = (metrics_from_sums(replicate_sums[:, :width])[metric]
+             - metrics_from_sums(replicate_sums[:, width:])[metric])
+        d = d[np.isfinite(d)]
+        return {"diff": _clean(point),
+                "ci": [float(v) for v in np.percentile(d, q)] if d.size else [None, None],
+                "p_better": float((d > 0).mean()) if d.size else None}
+
+    total = sum(reps.values(), np.zeros((n_boot, 2 * width)))
+    per_weather: dict[str, np.ndarray] = {}
+    for s, r in reps.items():
+        per_weather[weather_of[s]] = per_weather.get(weather_of[s], 0) + r
+    return {"metric": metric, "level": level,
+            **compare(np.ones(len(labels), bool), total),
+            "per_weather": {w: compare(labels == w, per_weather[w])
+                            for w in sorted(per_weather, key=_natural)}}
+
+
 def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
     """{"overall", "per_weather", "per_sequence"} from per-frame stats."""
     return {"overall": summarise(stats), "per_weather": by_group(stats, weather),
@@ -209,4 +243,4 @@ def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
 
 __all__ = ["STATS", "METRICS", "frame_stats", "summarise", "by_group", "bootstrap",
            "bootstrap_all", "stratum_replicates", "intervals", "score_frames",
-           "metrics_from_sums"]
+           "metrics_from_sums", "paired_difference"]

@@ -36,7 +36,7 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
               f"(ok {ps.get('ok', 0)}, partial {ps.get('partial', 0)}, "
               f"failed {ps.get('failed', 0)}) | {_fmt(p['parse_failure_rate'], 3)} |", "",
               *_prior_note(scores.get("prior_definition")), "",
-              *_versus_prior(o.get("f1"), p.get("f1"), ci.get("f1"), pct),
+              *_versus_prior(o.get("f1"), p.get("f1"), scores.get("vs_prior"), pct),
               "## Per weather", "",
               "| Weather | Frames | F1 | Precision | Recall | Range MAE | Bearing acc. | "
               "Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
@@ -85,22 +85,25 @@ def _prior_note(prior: dict | None) -> list[str]:
             f"{prior['train_empty_rate']:.1%} (decision 0049)."]
 
 
-def _versus_prior(f1, prior_f1, interval, pct: str) -> list[str]:
-    """Does the model beat the prior floor? Judged by the model F1's bootstrap CI."""
+def _versus_prior(f1, prior_f1, paired: dict | None, pct: str) -> list[str]:
+    """Does the model beat the prior floor? Judged by the paired bootstrap CI of the F1
+    difference (`scores["vs_prior"]`: both scored on the same resampled frames)."""
     if f1 is None or prior_f1 is None:
         return []
     line = f"Model F1 − prior F1 = **{f1 - prior_f1:+.3f}**"
+    interval = (paired or {}).get("ci")
     if not interval or None in interval:
         return [f"{line} (no CI computed to judge it by).", ""]
     lo, hi = interval
-    if lo > prior_f1:
-        return [f"{line}: above the prior (the model's {pct} CI excludes the prior's F1).", ""]
-    if hi < prior_f1:
-        return [f"> **WARNING — BELOW THE PRIOR.** {line}: the model's {pct} CI lies below "
-                "the prior's F1.", ""]
-    return [f"> **WARNING — NOT DISTINGUISHABLE FROM THE PRIOR.** {line}; the model's {pct} "
-            "CI contains the prior's F1: on these frames it does no better than always "
-            "predicting the most frequent train caption pattern.", ""]
+    line += (f" (paired {pct} CI [{lo:+.3f}, {hi:+.3f}]; the model is better in "
+             f"{paired['p_better'] * 100:.0f}% of bootstrap resamples)")
+    if lo > 0:
+        return [f"{line}: above the prior.", ""]
+    if hi < 0:
+        return [f"> **WARNING — BELOW THE PRIOR.** {line}.", ""]
+    return [f"> **WARNING — NOT DISTINGUISHABLE FROM THE PRIOR.** {line}: on these frames the "
+            "model is not reliably better than always predicting the most frequent train "
+            "caption pattern.", ""]
 
 
 def _swap_section(swap: dict | None) -> list[str]:

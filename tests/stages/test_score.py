@@ -206,11 +206,46 @@ def test_prior_ties_even_medians_and_all_empty():
         score.prior_caption([_cap("test", [])], "json")
 
 
-def test_report_judges_the_model_against_the_prior_by_its_ci():
+def test_report_judges_the_model_against_the_prior_by_the_paired_ci():
     from stages.captioning.report import _versus_prior
 
-    assert "above the prior" in _versus_prior(0.7, 0.5, [0.6, 0.8], "95%")[0]
-    assert "NOT DISTINGUISHABLE" in _versus_prior(0.6, 0.6, [0.57, 0.63], "95%")[0]
-    assert "BELOW THE PRIOR" in _versus_prior(0.3, 0.5, [0.2, 0.4], "95%")[0]
+    def paired(lo, hi):
+        return {"ci": [lo, hi], "p_better": 0.5}
+
+    assert "above the prior" in _versus_prior(0.7, 0.5, paired(0.1, 0.3), "95%")[0]
+    assert "NOT DISTINGUISHABLE" in _versus_prior(0.6, 0.6, paired(-0.03, 0.03), "95%")[0]
+    assert "BELOW THE PRIOR" in _versus_prior(0.3, 0.5, paired(-0.3, -0.1), "95%")[0]
     assert "+0.200" in _versus_prior(0.7, 0.5, None, "95%")[0]
     assert _versus_prior(None, 0.5, None, "95%") == []
+
+
+def test_paired_difference_is_tighter_than_comparing_two_intervals():
+    from stages.captioning import metrics
+
+    # Two predictors on the same 200 frames of 4 sequences: b finds what a finds, plus one more
+    # object in every 4th frame. Per-frame noise is shared, so the paired interval of the F1
+    # difference is narrow and positive while the two F1 intervals overlap.
+    rng = np.random.default_rng(0)
+    seq = np.repeat([1, 2, 3, 4], 50)
+    weather = np.where(seq < 3, "fog", "normal")
+    n_gt = rng.integers(1, 4, size=200)
+    tp_a = np.minimum(n_gt, rng.integers(0, 3, size=200))
+    tp_b = np.minimum(n_gt, tp_a + (np.arange(200) % 4 == 0))
+
+    def stats(tp):
+        s = np.zeros((200, len(metrics.STATS)))
+        c = {name: i for i, name in enumerate(metrics.STATS)}
+        s[:, c["tp"]], s[:, c["n_pred"]], s[:, c["n_gt"]] = tp, np.maximum(tp, 1), n_gt
+        s[:, c["frames"]] = 1
+        return s
+
+    a, b = stats(tp_a), stats(tp_b)
+    d = metrics.paired_difference(b, a, weather, seq, n_boot=500, seed=0)
+    f1 = [metrics.summarise(x)["f1"] for x in (a, b)]
+    assert np.isclose(d["diff"], f1[1] - f1[0]) and d["diff"] > 0
+    assert 0 < d["ci"][0] < d["diff"] < d["ci"][1] and d["p_better"] == 1.0
+    ci_a, ci_b = (metrics.bootstrap(x, seq, 500, 0)["f1"] for x in (a, b))
+    assert ci_b[0] < ci_a[1]  # unpaired: the intervals overlap
+    assert set(d["per_weather"]) == {"fog", "normal"}
+    same = metrics.paired_difference(a, a, weather, seq, n_boot=100, seed=0)
+    assert same["diff"] == 0 and same["ci"] == [0.0, 0.0] and same["p_better"] == 0.0

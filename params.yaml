@@ -13,7 +13,8 @@ simulate:
   geometry: demo          # full (64, 256, 37, 107) | demo (16, 64, 8, 27) | test
   frames_per_sequence: 40
   frame_stride: 5         # keep every 5th 10 Hz frame: 40 frames span a 20 s drive
-  sequences: null         # null: the paper's 19 sequences (Table II) + 24 extra train ones
+  extra_frames_per_sequence: null  # frames of each extra train sequence (null: as above)
+  sequences: null         # null: the paper's 19 sequences (Table II) + 48 extra train ones
   seed: 0
   label_version: v1.0     # v1.0 | v1.0-short | v1.1 | v2.0 | v2.0-oneline | v2.1
   workers: 2              # processes (one sequence each); the files do not depend on it
@@ -23,9 +24,11 @@ ingest:
   roots: []               # K-RADAR root folders (source: kradar)
   geometry: null          # null: from the simulator, or full for kradar
   dz_m: 0.7               # radar height above the LiDAR frame (not in the calibration file)
-  split:                  # the paper's Table II; the demo adds 101-124 to train (decision 0068)
+  split:                  # the paper's Table II; the demo adds 101-148 to train (decision 0068)
     train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47, 101, 102, 103, 104, 105, 106, 107, 108, 109,
-            110, 111, 112, 113, 114, 115, 116, 117, 118, 119, 120, 121, 122, 123, 124]
+            110, 111, 112, 113, 114, 115, 116, 117, 118, 119, 120, 121, 122, 123, 124, 125, 126,
+            127, 128, 129, 130, 131, 132, 133, 134, 135, 136, 137, 138, 139, 140, 141, 142, 143,
+            144, 145, 146, 147, 148]
     val: [5, 7, 23]
     test: [18, 38, 42, 46]
   on_bad_frame: quarantine  # quarantine | fail
@@ -78,7 +81,8 @@ teacher:
 align:
   pool: avg               # avg | xattn
   output_norm: layernorm  # layernorm | none (the paper's failure mode)
-  epochs: 4
+  output_stride: 32       # 32 (ResNet-18) | 16 | 8 (dilated layer3/4; decision 0069)
+  epochs: 2
   batch_size: 16
   lr: 0.001
   weight_decay: 0.01
@@ -106,7 +110,7 @@ finetune:
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
-  epochs: 16              # the val caption loss still falls at 8 (docs/performance.md)
+  epochs: 6               # chosen on the val caption loss (docs/performance.md)
   batch_size: 16
   lr: 0.002
   projector_lr: null      # null: same as lr
@@ -114,6 +118,7 @@ finetune:
   grad_clip: 1.0
   gradient_checkpointing: false
   checkpoint_steps: 50
+  length_group: 0         # > 0: batches of similar caption length (decision 0070)
   camera_size: [96, 192]  # camera baseline input (height, width)
   seed: 0
   nproc: 1

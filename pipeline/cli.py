@@ -320,7 +320,8 @@ def simulate(
     geometry: Annotated[str, typer.Option(help="Tesseract geometry: full | demo | test.")] = "demo",
     frames: Annotated[int, typer.Option(help="Frames per sequence.")] = 40,
     sequences: Annotated[Optional[str], typer.Option(
-        help="Comma-separated sequence ids (default: the paper's 19).")] = None,
+        help="Comma-separated sequence ids (default: the paper's 19 + the demo's extra "
+             "train ones).")] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """Write a simulated K-RADAR-format tree (the demo profile's data) to OUT_DIR."""

@@ -9,7 +9,8 @@ from .base import Outputs, Section
 class AlignConfig(Section):
     pool: Literal["avg", "xattn"] = "avg"  # avg: teacher.grid tokens; xattn: one query per token
     output_norm: Literal["layernorm", "none"] = "layernorm"
-    epochs: int = 4
+    output_stride: Literal[32, 16, 8] = 32  # ResNet-18 layer4 stride; 16/8 dilate (decision 0069)
+    epochs: int = 2                # demo: 48 extra sequences give 300 steps (decision 0068)
     batch_size: int = 16
     lr: float = 1e-3
     weight_decay: float = 0.01

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from .base import Outputs, Section
 
 
@@ -11,7 +13,7 @@ class FinetuneConfig(Section):
     lora_r: int = 16
     lora_alpha: int | None = None       # None = 2 * lora_r (the paper gives the rank only)
     lora_dropout: float = 0.0
-    epochs: int = 16                    # demo: chosen by the val caption loss (docs/performance.md)
+    epochs: int = 6                     # demo: chosen by the val caption loss (docs/performance.md)
     batch_size: int = 16                # global batch (split over nproc ranks)
     lr: float = 2e-3                    # LoRA; decision 0084; a 3B model wants ~2e-4
     projector_lr: float | None = None   # projector (+ camera encoder); None = lr (decision 0085)
@@ -19,6 +21,10 @@ class FinetuneConfig(Section):
     grad_clip: float = 1.0
     gradient_checkpointing: bool = False  # paper profile: on, so the 3B model fits one GPU
     checkpoint_steps: int = 50          # resumable checkpoint to scratch every N optimiser steps
+    # Batches of similar caption length, drawn from windows of this many random batches (0: plain
+    # shuffle). Random batches are 30 % padding on the demo, grouped ones 2 %; an epoch is 27 %
+    # faster but learns less per epoch, so the demo keeps random batches (decision 0070).
+    length_group: int = Field(0, ge=0)
     camera_size: tuple[int, int] = (96, 192)  # (H, W) of the camera baseline's input image
     seed: int = 0
     nproc: int = 1

@@ -10,10 +10,10 @@ from .base import Outputs, Section
 PAPER_TRAIN = [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47]
 PAPER_VAL = [5, 7, 23]
 PAPER_TEST = [18, 38, 42, 46]
-# The demo trains on 24 more simulated sequences (seeded road, light, weather and density): with
+# The demo trains on 48 more simulated sequences (seeded road, light, weather and density): with
 # the paper's 12 alone every model learns "this kind of scene has this many objects" instead of
 # counting them (decision 0068). The paper profile lists the paper's split explicitly.
-DEMO_EXTRA_TRAIN = list(range(101, 125))
+DEMO_EXTRA_TRAIN = list(range(101, 149))
 
 
 class SplitConfig(Section):

@@ -168,6 +168,7 @@ def train_job(job: dict) -> dict:
     from stages.training import ddp
     from stages.training.checkpoint import (load_checkpoint, optimizer_tensors, restore_optimizer,
                                            save_checkpoint, write_json_atomic)
+    from stages.training.data import epoch_batches
     from stages.training.schedule import warmup_capped_cosine
     from stages.training.seed import seed_everything
     from stages.vlm.checkpoint import restore_trainable_state, save_weights, trainable_state
@@ -211,15 +212,25 @@ def train_job(job: dict) -> dict:
     autocast = _autocast(job["vlm"]["dtype"])
     dev = device()
     tokens_seen, t0 = 0, time.perf_counter()
+    lengths = [len(t) for t in targets]
+    mean_length = sum(lengths) / max(1, n)
+    batches: dict[int, list[list[int]]] = {}  # the current epoch's, rebuilt on resume
     steps = range(start, total)
     for step in (track(steps, "finetune: Stage 2", total=len(steps)) if ctx.is_main else steps):
         epoch, i = divmod(step, per_epoch)
-        order = torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed * 1000 + epoch))
-        idx = order[i * cfg.batch_size:(i + 1) * cfg.batch_size].tolist()[ctx.rank::ctx.world]
+        if epoch not in batches:
+            batches = {epoch: epoch_batches(lengths, cfg.batch_size, cfg.seed, epoch,
+                                            cfg.length_group)}
+        idx = batches[epoch][i][ctx.rank::ctx.world]
         for g, lr in zip(opt.param_groups, base_lr):
             g["lr"] = lr * warmup_capped_cosine(step, total, warmup)
         with autocast:
             loss = captioner(get(idx).to(dev), [targets[j] for j in idx])
+            if cfg.length_group:
+                # A grouped batch's token mean would weigh the tokens of short captions far more
+                # than long ones'; scaled by its share of tokens, every caption token weighs the
+                # same over an epoch, as in random batches.
+                loss = loss * (sum(lengths[j] for j in idx) / (mean_length * len(idx)))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         ddp.average_gradients(params, ctx)

@@ -16,6 +16,7 @@ def run(cfg: SimulateConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
 
     summary = simulate_tree(out / "tree", cfg.geometry, cfg.sequences, cfg.frames_per_sequence,
                             cfg.seed, label_version=cfg.label_version, workers=cfg.workers,
-                            frame_stride=cfg.frame_stride)
+                            frame_stride=cfg.frame_stride,
+                            extra_frames=cfg.extra_frames_per_sequence)
     return {"sequences": summary["sequences"], "n_frames": summary["n_frames"],
             "geometry": summary["geometry"]}

@@ -53,21 +53,24 @@ CALIB_DX, CALIB_DY = -2.54, 0.3
 def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
                   frames_per_sequence: int, seed: int, *, label_version: str = "v1.0",
                   dz: float = DEFAULT_DZ_M, png_level: int = 1, workers: int = 1,
-                  frame_stride: int = 1) -> dict:
+                  frame_stride: int = 1, extra_frames: int | None = None) -> dict:
     """Write `out_dir/<seq>/...` in the K-RADAR layout and `out_dir/_sim_truth.jsonl`.
 
+    Sequences outside Table II get `extra_frames` frames each (None: `frames_per_sequence`).
     `workers` > 1 simulates sequences in parallel processes; the files do not depend on it.
     """
     geo = get_geometry(geometry)
     seqs = (sorted(PAPER_SEQUENCES) + DEMO_EXTRA_TRAIN if sequences is None
             else sorted(set(sequences)))
-    if frames_per_sequence < 1:
-        raise ValueError("frames_per_sequence must be >= 1")
+    extra_frames = frames_per_sequence if extra_frames is None else extra_frames
+    if frames_per_sequence < 1 or extra_frames < 1:
+        raise ValueError("frames_per_sequence and extra_frames must be >= 1")
     if frame_stride < 1:
         raise ValueError("frame_stride must be >= 1")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(out_dir / str(seq), geo, conditions(seq, seed), frames_per_sequence, seed,
+    jobs = [(out_dir / str(seq), geo, conditions(seq, seed),
+             frames_per_sequence if seq in PAPER_SEQUENCES else extra_frames, seed,
              label_version, dz, png_level, frame_stride) for seq in seqs]
     label = f"simulate {len(seqs)} sequences ({geo.name})"
     if workers > 1 and len(jobs) > 1:

@@ -3,7 +3,8 @@ with a PETR-style position embedding after layer2 and a token pool after layer4.
 
 Input (B, C, R, A) → tokens (B, T, 512): T = grid rows·cols (avg pool, paper 4×4 = 16) or
 `n_queries` (cross-attention pool, 32). At full geometry (256×107) layer2 is 32×14 and layer4
-8×4, as in the paper; any smaller geometry works too (the stem and pools are size-agnostic).
+8×4, as in the paper; any smaller geometry works too (the stem and pools are size-agnostic), and
+`output_stride` 8 gives a 4× smaller one the paper's 8×4 layer4 grid (decision 0069).
 """
 from __future__ import annotations
 
@@ -42,10 +43,11 @@ class PositionEmbedding(nn.Module):
 
 class RadarEncoder(nn.Module):
     def __init__(self, in_channels: int, pool: Literal["avg", "xattn"] = "avg",
-                 grid: tuple[int, int] = (4, 4), n_queries: int = 32) -> None:
+                 grid: tuple[int, int] = (4, 4), n_queries: int = 32,
+                 output_stride: int = 32) -> None:
         super().__init__()
         self.in_channels = in_channels
-        self.backbone = resnet18(in_channels)
+        self.backbone = resnet18(in_channels, output_stride)
         self.pos_embed = PositionEmbedding(dim=128)          # layer2 has 128 channels
         self.pool = make_pool(pool, self.backbone.out_channels, grid, n_queries)
         self.dim = self.backbone.out_channels
@@ -55,7 +57,7 @@ class RadarEncoder(nn.Module):
         return self.pool.n_tokens
 
     def feature_map(self, x: Tensor) -> Tensor:
-        """The position-aware layer4 map (B, 512, ceil(R/32), ceil(A/32))."""
+        """The position-aware layer4 map (B, 512, ceil(R/s), ceil(A/s)), s = output stride."""
         if x.ndim != 4 or x.shape[1] != self.in_channels:
             raise ValueError(f"RadarEncoder expects (B, {self.in_channels}, R, A) input, "
                              f"got shape {tuple(x.shape)}")

@@ -121,7 +121,7 @@ def build_align_modules(config: dict):
 
     e, p, h = config["encoder"], config["projector"], config["head"]
     encoder = RadarEncoder(e["in_channels"], pool=e["pool"], grid=tuple(e["grid"]),
-                           n_queries=e["n_queries"])
+                           n_queries=e["n_queries"], output_stride=e.get("output_stride", 32))
     projector = Projector(p["in_dim"], p["hidden"], p["output_norm"])
     head = AlignHead(h["hidden"], h["teacher_dim"])
     return encoder, projector, head

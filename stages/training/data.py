@@ -189,6 +189,26 @@ def chunk_shuffled_order(dataset: Any, seed: int, epoch: int, window: int = 4) -
     return order
 
 
+def epoch_batches(lengths: Sequence[int], batch_size: int, seed: int, epoch: int,
+                  group: int = 0) -> list[list[int]]:
+    """An epoch's batches of sample indices, deterministic in (seed, epoch).
+
+    group = 0: consecutive slices of a random permutation. group = g > 0: the permutation is cut
+    into windows of g batches, each window sorted by length and cut into batches, and the batches
+    shuffled (Hugging Face's `group_by_length` sampler): a batch then pads to about its own
+    length instead of the longest caption in it, while which samples meet stays random."""
+    g = torch.Generator().manual_seed(seed * 1000 + epoch)
+    order = torch.randperm(len(lengths), generator=g).tolist()
+    if group > 0:
+        window = batch_size * group
+        order = [i for s in range(0, len(order), window)
+                 for i in sorted(order[s:s + window], key=lambda j: -lengths[j])]
+    batches = [order[s:s + batch_size] for s in range(0, len(order), batch_size)]
+    if group > 0:
+        batches = [batches[k] for k in torch.randperm(len(batches), generator=g).tolist()]
+    return batches
+
+
 class CameraFrames(Dataset):
     """Front-camera images (left half of the stereo PNG) as float32 (3, H, W) in [-1, 1].
 

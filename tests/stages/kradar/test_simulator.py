@@ -37,10 +37,27 @@ def test_deterministic_and_independent_of_other_sequences(sim_tree, tmp_path):
     assert other != sorted((tmp_path / "a" / "38" / "radar_tesseract").iterdir())[0].read_bytes()
 
 
+def test_extra_sequences_get_their_own_frame_count(tmp_path):
+    # Table II sequences keep frames_per_sequence; the demo's extra ones get extra_frames, and
+    # a shorter drive is the first frames of the longer one (one seeded stream per sequence).
+    short = simulate_tree(tmp_path / "s", "test", [38, 101], 2, seed=0, extra_frames=1)
+    assert short["n_frames"] == 3
+    long = simulate_tree(tmp_path / "l", "test", [101], 2, seed=0)
+    for sub in ("radar_tesseract", "cam-front"):
+        mine = sorted((tmp_path / "s" / "101" / sub).iterdir())
+        full = sorted((tmp_path / "l" / "101" / sub).iterdir())
+        assert len(mine) == 1 and len(full) == 2
+        assert mine[0].read_bytes() == full[0].read_bytes()
+    assert len(list((tmp_path / "s" / "38" / "radar_tesseract").iterdir())) == 2
+    assert long["n_frames"] == 2
+    with pytest.raises(ValueError, match="extra_frames"):
+        simulate_tree(tmp_path / "x", "test", [101], 2, seed=0, extra_frames=0)
+
+
 def test_paper_sequences_and_layout(tmp_path):
     summary = simulate_tree(tmp_path / "t", "test", None, 1, seed=0)
     assert summary["sequences"] == [1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 14, 18, 21, 23, 28, 38, 42,
-                                    46, 47] + list(range(101, 125))  # + the demo's extra train
+                                    46, 47] + list(range(101, 149))  # + the demo's extra train
     seq = reader.read_sequence(46, tmp_path / "t" / "46")
     assert (seq.road, seq.time, seq.weather) == ("highway", "night", "heavysnow")
     calib = (tmp_path / "t" / "46" / "info_calib" / "calib_radar_lidar.txt").read_text()

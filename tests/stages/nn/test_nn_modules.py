@@ -65,6 +65,23 @@ def test_full_geometry_feature_maps_match_the_paper():
         assert enc(x).shape == (1, 16, 512)
 
 
+@pytest.mark.parametrize("stride,grid", [(32, (2, 1)), (16, (4, 2)), (8, (8, 4))])
+def test_output_stride_dilates_instead_of_striding(stride, grid):
+    # The demo geometry (64 × 27) is 4× smaller per axis than the full one; output stride 8
+    # gives it the paper's 8 × 4 layer4 grid with the same weights (decision 0069).
+    enc = RadarEncoder(5, output_stride=stride).eval()
+    assert count_parameters(enc) == 11_199_680
+    x = torch.randn(1, 5, 64, 27)
+    with torch.no_grad():
+        fmap = enc.feature_map(x)
+        assert fmap.shape == (1, 512, *grid)
+        tokens = enc(x)
+    # 16 tokens from 2 cells repeat; from 8 × 4 cells every token is its own average.
+    assert len(torch.unique(tokens.round(decimals=5), dim=1)[0]) == min(16, grid[0] * grid[1])
+    with pytest.raises(ValueError, match="output_stride"):
+        resnet18(5, output_stride=4)
+
+
 def test_grid_and_query_count_are_configurable():
     with torch.no_grad():
         assert RadarEncoder(5, "avg", grid=(8, 4)).eval()(torch.randn(1, 5, 256, 107)).shape == (1, 32, 512)

@@ -81,3 +81,29 @@ def test_camera_frames_use_the_left_eye(tmp_path):
     x = CameraFrames([{"files": {"camera": str(tmp_path / "s.png")}}], size=(8, 6))[0]
     assert x.shape == (3, 8, 6)
     assert np.allclose(x[0].numpy(), 1.0) and np.allclose(x[2].numpy(), -1.0)
+
+
+def test_epoch_batches_cover_every_sample_and_group_by_length():
+    import torch
+
+    from stages.training.data import epoch_batches
+
+    rng = np.random.default_rng(0)
+    lengths = rng.integers(8, 80, size=1000).tolist()
+
+    def padding(batches):
+        return 1 - sum(lengths[i] for b in batches for i in b) / \
+            sum(len(b) * max(lengths[i] for i in b) for b in batches)
+
+    plain, grouped = (epoch_batches(lengths, 16, seed=0, epoch=2, group=g) for g in (0, 50))
+    for batches in (plain, grouped):
+        assert sorted(i for b in batches for i in b) == list(range(1000))
+        assert len(batches) == 63 and sorted(map(len, batches))[1:] == [16] * 62
+    assert padding(plain) > 0.3 and padding(grouped) < 0.05
+    # group 0 is the plain shuffle finetune always used; grouped batches are deterministic and
+    # change with the epoch and the seed.
+    first = torch.randperm(1000, generator=torch.Generator().manual_seed(2)).tolist()[:16]
+    assert plain[0] == first
+    assert grouped == epoch_batches(lengths, 16, seed=0, epoch=2, group=50)
+    assert grouped != epoch_batches(lengths, 16, seed=0, epoch=3, group=50)
+    assert grouped != epoch_batches(lengths, 16, seed=1, epoch=2, group=50)

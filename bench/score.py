@@ -1,8 +1,8 @@
 """Benchmark: parse and score N synthetic frames (default 10,000) as the score stage does.
 
 Times `stages.score.score_texts` (GT parsing, prediction parsing, matching, overall /
-per-weather / per-sequence metrics, the prior baseline and 1,000-replicate bootstrap CIs); file
-I/O and figures are not included. Target: ≤ 5 s for 10,000 frames on one CPU core.
+per-weather / per-sequence metrics, the prior baseline, 1,000-replicate bootstrap CIs and the
+paired one against the prior); file I/O and figures are not included. Target: ≤ 5 s for 10,000 frames on one CPU core.
 
     python bench/score.py [--frames 10000] [--format json|prose] [--bootstrap 1000]
 """

@@ -22,7 +22,7 @@ class FinetuneConfig(Section):
     gradient_checkpointing: bool = False  # paper profile: on, so the 3B model fits one GPU
     checkpoint_steps: int = 50          # resumable checkpoint to scratch every N optimiser steps
     # Batches of similar caption length, drawn from windows of this many random batches (0: plain
-    # shuffle). Random batches are 30 % padding on the demo, grouped ones 2 %; an epoch is 27 %
+    # shuffle). Random batches are 30 % padding on the demo, grouped ones 1 %; an epoch is 27 %
     # faster but learns less per epoch, so the demo keeps random batches (decision 0070).
     length_group: int = Field(0, ge=0)
     camera_size: tuple[int, int] = (96, 192)  # (H, W) of the camera baseline's input image

@@ -11,8 +11,8 @@ from .base import Outputs, Section
 class SimulateConfig(Section):
     geometry: Literal["full", "demo", "test"] = "demo"
     frames_per_sequence: int = Field(40, ge=1)
-    # Sequences outside Table II (the demo's extra train ones): many short drives teach more
-    # than a few long ones, whose frames share one scene (decision 0068). None: as above.
+    # Frames of each sequence outside Table II (the demo's extra train ones), so more scenes can
+    # cost no more frames; None: frames_per_sequence. 48 × 20 lost to 48 × 40 (decision 0068).
     extra_frames_per_sequence: int | None = Field(None, ge=1)
     sequences: list[int] | None = None  # None: the paper's 19 (Table II) + the demo's extras
     # Keep every n-th 10 Hz frame: the demo's few frames then span a longer drive (more

@@ -214,14 +214,12 @@ def train_job(job: dict) -> dict:
     tokens_seen, t0 = 0, time.perf_counter()
     lengths = [len(t) for t in targets]
     mean_length = sum(lengths) / max(1, n)
-    batches: dict[int, list[list[int]]] = {}  # the current epoch's, rebuilt on resume
     steps = range(start, total)
     for step in (track(steps, "finetune: Stage 2", total=len(steps)) if ctx.is_main else steps):
         epoch, i = divmod(step, per_epoch)
-        if epoch not in batches:
-            batches = {epoch: epoch_batches(lengths, cfg.batch_size, cfg.seed, epoch,
-                                            cfg.length_group)}
-        idx = batches[epoch][i][ctx.rank::ctx.world]
+        if i == 0 or step == start:  # a new epoch, or a resumed run's first step
+            batches = epoch_batches(lengths, cfg.batch_size, cfg.seed, epoch, cfg.length_group)
+        idx = batches[i][ctx.rank::ctx.world]
         for g, lr in zip(opt.param_groups, base_lr):
             g["lr"] = lr * warmup_capped_cosine(step, total, warmup)
         with autocast:

@@ -185,15 +185,20 @@ def bootstrap(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
     return intervals(sum(reps.values(), np.zeros((n_boot, len(STATS)))), level)
 
 
+def _per_weather(reps: dict[str, np.ndarray], weather: Sequence, seq: Sequence) -> dict:
+    """Per-sequence replicate sums added up per weather (each sequence has one weather)."""
+    weather_of = {str(s): str(w) for s, w in zip(seq, weather)}
+    out: dict[str, np.ndarray] = {}
+    for s, r in reps.items():
+        out[weather_of[s]] = out.get(weather_of[s], 0) + r
+    return out
+
+
 def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
                   level: float = 0.95) -> dict[str, dict]:
     """CIs overall, per weather and per sequence from one sequence-stratified resampling."""
     reps = stratum_replicates(stats, seq, n_boot, seed)
-    weather_of = {str(s): str(w) for s, w in zip(seq, weather)}
-    per_weather: dict[str, np.ndarray] = {}
-    for s, r in reps.items():
-        w = weather_of[s]
-        per_weather[w] = per_weather.get(w, 0) + r
+    per_weather = _per_weather(reps, weather, seq)
     total = sum(reps.values(), np.zeros((n_boot, len(STATS))))
     return {"overall": intervals(total, level),
             "per_weather": {w: intervals(per_weather[w], level)
@@ -211,7 +216,6 @@ def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, s
     replicates in which `stats` scores higher."""
     width = stats.shape[1]
     reps = stratum_replicates(np.concatenate([stats, other], axis=1), seq, n_boot, seed)
-    weather_of = {str(s): str(w) for s, w in zip(seq, weather)}
     labels = np.asarray([str(w) for w in weather])
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
 
@@ -226,9 +230,7 @@ def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, s
                 "p_better": float((d > 0).mean()) if d.size else None}
 
     total = sum(reps.values(), np.zeros((n_boot, 2 * width)))
-    per_weather: dict[str, np.ndarray] = {}
-    for s, r in reps.items():
-        per_weather[weather_of[s]] = per_weather.get(weather_of[s], 0) + r
+    per_weather = _per_weather(reps, weather, seq)
     return {"metric": metric, "level": level,
             **compare(np.ones(len(labels), bool), total),
             "per_weather": {w: compare(labels == w, per_weather[w])

@@ -5,8 +5,9 @@ Differences from torchvision, on purpose: `in_channels` is configurable (radar i
 channels), there is no classifier (`avgpool`/`fc`): the encoders pool the `layer4` map into
 tokens themselves, and `output_stride` 16 or 8 trades the stride of layer4 (and layer3) for
 dilation, as segmentation ResNets do (mmsegmentation's `dilations`; torchvision's
-`replace_stride_with_dilation` covers only Bottleneck), with the same weights (decision 0069). (Data-parallel training swaps
-the BatchNorms for synchronised ones after construction: `stages.training.ddp`.)
+`replace_stride_with_dilation` covers only Bottleneck), with the same weights (decision 0069).
+(Data-parallel training swaps the BatchNorms for synchronised ones after construction:
+`stages.training.ddp`.)
 """
 from __future__ import annotations
 

@@ -45,6 +45,7 @@ stages:
     - stages/kradar/__init__.py
     - stages/kradar/errors.py
     - stages/kradar/geometry.py
+    - stages/kradar/index_check.py
     - stages/kradar/labels.py
     - stages/kradar/matfile.py
     - stages/kradar/reader.py

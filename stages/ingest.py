@@ -23,7 +23,7 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
-    from stages.kradar import reader
+    from stages.kradar import index_check, reader
     from stages.kradar.errors import KradarError, LayoutError
     from stages.kradar.geometry import geometry as get_geometry
 
@@ -39,6 +39,7 @@ def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
     geo = get_geometry(geo_name)
     found = reader.discover_sequences(roots)
     wanted = {s for split in (cfg.split.train, cfg.split.val, cfg.split.test) for s in split}
+    index_check.check_roots(roots, found, wanted)
     missing = sorted(wanted - set(found))
     if missing:
         print(f"ingest: warning: sequences {missing} of the split config are in no root",
@@ -87,6 +88,7 @@ def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
                            "files": {k: str(Path(v).resolve()) for k, v in files.items()},
                            "objects": objects})
 
+    index_check.check_index(found, cfg.split.model_dump(), frames, quarantine, geo.name)
     write_jsonl(out / FRAMES_FILE, frames)
     write_jsonl(out / QUARANTINE_FILE, quarantine)
     if quarantine:

@@ -13,6 +13,7 @@ from schemas.project import ProjectConfig
 from schemas.simulate import SimulateConfig
 from stages import ingest, project, simulate
 from stages.kradar.errors import KradarError
+from stages.kradar.index_check import EmptyIndexError
 
 SEQS = [5, 11, 21, 38]  # val, train, train, test
 SPLIT = SplitConfig(train=[11, 21], val=[5], test=[38])
@@ -97,7 +98,8 @@ def _hostile_tree(base, sim):
     seq21 = sorted(root.glob("21/radar_tesseract/*.mat"))
     write_arrdrea(seq21[0], good, name="arrDRE")              # wrong variable
     write_arrdrea(seq21[1], good[:, :, :, :9])                # wrong shape
-    write_arrdrea(seq21[2], good.astype(np.float32))          # wrong dtype
+    seq38 = sorted(root.glob("38/radar_tesseract/*.mat"))
+    write_arrdrea(seq38[1], good.astype(np.float32))          # wrong dtype
     label = sorted(root.glob("38/info_label/*.txt"))[0]
     lines = label.read_text().splitlines()
     if len(lines) < 2:  # make sure there is an object line to break
@@ -129,6 +131,13 @@ def test_hostile_frames_are_quarantined_with_reasons(pipeline_run, tmp_path, cap
         _ingest(tmp_path / "again", {}, source="kradar", roots=[str(root)], geometry="test",
                 on_bad_frame="fail")
     assert exc.value.file and str(root) in exc.value.file
+
+    # Empty is an error: a split sequence whose every frame is quarantined stops ingest.
+    from stages.kradar.matfile import write_arrdrea
+    write_arrdrea(sorted(root.glob("21/radar_tesseract/*.mat"))[2], np.ones((8, 32, 4, 9)))
+    with pytest.raises(EmptyIndexError, match=r"sequence 21 \(split train\) .* no usable frame: "
+                                              r"all 3 quarantined"):
+        _ingest(tmp_path / "empty21", {}, source="kradar", roots=[str(root)], geometry="test")
 
 
 def test_project_on_two_worker_cluster(pipeline_run, cluster, tmp_path):

@@ -3,24 +3,25 @@ from __future__ import annotations
 
 from typing import Literal
 
-from .base import Outputs, Section
+from .base import (AzimuthDeg, BatchSize, Decay, Epochs, Fraction, LearningRate, Outputs, Procs,
+                   RangeM, Section, Seed, Steps, Workers)
 
 
 class AlignConfig(Section):
     pool: Literal["avg", "xattn"] = "avg"  # avg: teacher.grid tokens; xattn: one query per token
     output_norm: Literal["layernorm", "none"] = "layernorm"
     output_stride: Literal[32, 16, 8] = 32  # ResNet-18 layer4 stride; 16/8 dilate (decision 0069)
-    epochs: int = 2                # demo: 48 extra sequences give 300 steps (decision 0068)
-    batch_size: int = 16
-    lr: float = 1e-3
-    weight_decay: float = 0.01
-    warmup_frac: float = 0.05      # linear warm-up share of all steps, then cosine decay to 0
-    seed: int = 0
-    nproc: int = 1                 # > 1: data-parallel under torchrun (gloo on CPU)
-    workers: int = 0               # DataLoader worker processes per training process
-    checkpoint_every: int = 50     # steps between checkpoints in scratch (and every epoch end)
-    fov_max_range_m: float = 80.0  # field of view for the probes' object counts (design §5)
-    fov_max_abs_azimuth_deg: float = 53.0
+    epochs: Epochs = 2  # demo: 48 extra sequences give 300 steps (decision 0068)
+    batch_size: BatchSize = 16
+    lr: LearningRate = 1e-3
+    weight_decay: Decay = 0.01
+    warmup_frac: Fraction = 0.05  # linear warm-up share of all steps, then cosine decay to 0
+    seed: Seed = 0
+    nproc: Procs = 1  # > 1: data-parallel under torchrun (gloo on CPU)
+    workers: Workers = 0  # DataLoader worker processes per training process
+    checkpoint_every: Steps = 50  # steps between checkpoints in scratch (and every epoch end)
+    fov_max_range_m: RangeM = 80.0  # field of view for the probes' object counts (design §5)
+    fov_max_abs_azimuth_deg: AzimuthDeg = 53.0
 
 
 class AlignOutputs(Outputs):

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
-from .base import Outputs, Section
+from .base import AzimuthDeg, Outputs, RangeM, Section
 
 # Placeholders each prose template may use (docs/captions.md).
 _FIELDS = {"none": {"count"}, "one": {"count", "objects"}, "many": {"count", "objects"},
@@ -41,9 +41,9 @@ class ProseTemplates(Section):
 
 class CaptionsConfig(Section):
     format: Literal["prose", "json"] = "json"  # the format training and scoring use
-    top_k: int = Field(4, ge=1)
-    max_range_m: float = Field(80.0, gt=0)
-    max_abs_azimuth_deg: float = Field(53.0, gt=0, le=90)
+    top_k: int = Field(4, ge=1, le=1000)
+    max_range_m: RangeM = 80.0
+    max_abs_azimuth_deg: AzimuthDeg = 53.0
     json_count: bool = True  # JSON captions lead with {"count": N} (decision 0041)
     prose: ProseTemplates = Field(default_factory=ProseTemplates)
 

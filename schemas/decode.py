@@ -1,14 +1,16 @@
 """`decode` stage: greedy generation on the test split, plus the swap test."""
 from __future__ import annotations
 
-from .base import Outputs, Section
+from pydantic import Field
+
+from .base import BatchSize, Outputs, Section, Seed
 
 
 class DecodeConfig(Section):
-    max_new_tokens: int = 96
-    batch_size: int = 32
+    max_new_tokens: int = Field(96, ge=1, le=32_768)
+    batch_size: BatchSize = 32
     swap_test: bool = True   # also decode with radar tokens replaced by zeros and by noise
-    seed: int = 0            # of the swap test's noise
+    seed: Seed = 0  # of the swap test's noise
 
 
 class DecodeOutputs(Outputs):

@@ -5,29 +5,33 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import Outputs, Section
+from .base import (BatchSize, Epochs, Fraction, ImageSize, LearningRate, Outputs, Procs, Section,
+                   Seed, Steps)
 
 
 class FinetuneConfig(Section):
     encoder: Literal["radar", "camera"] = "radar"   # camera: the paper's unfrozen camera baseline
-    lora_r: int = 16
-    lora_alpha: int | None = None       # None = 2 * lora_r (the paper gives the rank only)
-    lora_dropout: float = 0.0
-    epochs: int = 6                     # demo: chosen by the val caption loss (docs/performance.md)
-    batch_size: int = 16                # global batch (split over nproc ranks)
-    lr: float = 2e-3                    # LoRA; decision 0084; a 3B model wants ~2e-4
-    projector_lr: float | None = None   # projector (+ camera encoder); None = lr (decision 0085)
-    warmup_frac: float = 0.05           # linear warmup, then cosine decay to 0
-    grad_clip: float = 1.0
+    lora_r: int = Field(16, ge=1, le=4096)
+    # None = 2 * lora_r (the paper gives the rank only)
+    lora_alpha: int | None = Field(None, ge=1, le=65_536)
+    lora_dropout: float = Field(0.0, ge=0, lt=1)
+    epochs: Epochs = 6  # demo: chosen by the val caption loss (docs/performance.md)
+    batch_size: BatchSize = 16  # global batch (split over nproc ranks)
+    lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4
+    # projector (+ camera encoder); None = lr (decision 0085)
+    projector_lr: LearningRate | None = None
+    warmup_frac: Fraction = 0.05  # linear warmup, then cosine decay to 0
+    grad_clip: float = Field(1.0, gt=0, le=1e6)  # max gradient norm
     gradient_checkpointing: bool = False  # paper profile: on, so the 3B model fits one GPU
-    checkpoint_steps: int = 50          # resumable checkpoint to scratch every N optimiser steps
+    checkpoint_steps: Steps = 50  # resumable checkpoint to scratch every N optimiser steps
     # Batches of similar caption length, drawn from windows of this many random batches (0: plain
     # shuffle). Random batches are 30 % padding on the demo, grouped ones 1 %; an epoch is 27 %
     # faster but learns less per epoch, so the demo keeps random batches (decision 0070).
-    length_group: int = Field(0, ge=0)
-    camera_size: tuple[int, int] = (96, 192)  # (H, W) of the camera baseline's input image
-    seed: int = 0
-    nproc: int = 1
+    length_group: int = Field(0, ge=0, le=100_000)
+    # (H, W) of the camera baseline's input image
+    camera_size: tuple[ImageSize, ImageSize] = (96, 192)
+    seed: Seed = 0
+    nproc: Procs = 1
 
 
 class FinetuneOutputs(Outputs):

@@ -5,7 +5,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from .base import Outputs, Section
+from .base import Outputs, Section, SequenceId
 
 PAPER_TRAIN = [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47]
 PAPER_VAL = [5, 7, 23]
@@ -17,9 +17,9 @@ DEMO_EXTRA_TRAIN = list(range(101, 149))
 
 
 class SplitConfig(Section):
-    train: list[int] = Field(default_factory=lambda: PAPER_TRAIN + DEMO_EXTRA_TRAIN)
-    val: list[int] = Field(default_factory=lambda: list(PAPER_VAL))
-    test: list[int] = Field(default_factory=lambda: list(PAPER_TEST))
+    train: list[SequenceId] = Field(default_factory=lambda: PAPER_TRAIN + DEMO_EXTRA_TRAIN)
+    val: list[SequenceId] = Field(default_factory=lambda: list(PAPER_VAL))
+    test: list[SequenceId] = Field(default_factory=lambda: list(PAPER_TEST))
 
     @model_validator(mode="after")
     def _disjoint(self) -> "SplitConfig":
@@ -46,7 +46,8 @@ class IngestConfig(Section):
     on_bad_frame: Literal["quarantine", "fail"] = "quarantine"
     # Tesseract geometry to expect; None: the simulate artifact's (sim) or "full" (kradar).
     geometry: Literal["full", "demo", "test"] | None = None
-    dz_m: float = 0.7  # radar above LiDAR; not in the calibration file (DPFT uses 0)
+    # radar above LiDAR; not in the calibration file (DPFT uses 0)
+    dz_m: float = Field(0.7, ge=-10, le=10)
 
 
 class IngestOutputs(Outputs):

@@ -2,19 +2,31 @@
 text-only on train-split captions, then frozen as the paper freezes Qwen."""
 from __future__ import annotations
 
-from .base import Outputs, Section
+from pydantic import Field, ValidationInfo, field_validator
+
+from .base import BatchSize, LearningRate, Outputs, Section, Seed, Steps
 
 
 class LmPriorConfig(Section):
     enabled: bool = True
-    steps: int = 250
-    seed: int = 0
-    vocab_size: int = 512      # BPE target; captions need few pieces, a small softmax is fast
-    layers: int = 4
-    heads: int = 4
-    kv_heads: int = 2          # grouped-query attention, as Qwen2.5-VL-3B (16 heads, 2 KV heads)
-    batch_size: int = 32
-    lr: float = 2e-3
+    steps: Steps = 250
+    seed: Seed = 0
+    # BPE target; captions need few pieces, a small softmax is fast
+    vocab_size: int = Field(512, ge=64, le=1_000_000)
+    layers: int = Field(4, ge=1, le=256)
+    heads: int = Field(4, ge=1, le=256)
+    # grouped-query attention, as Qwen2.5-VL-3B (16 heads, 2 KV heads)
+    kv_heads: int = Field(2, ge=1, le=256)
+    batch_size: BatchSize = 32
+    lr: LearningRate = 2e-3
+
+    @field_validator("kv_heads")
+    @classmethod
+    def _heads_divide(cls, kv_heads: int, info: ValidationInfo) -> int:
+        heads = info.data.get("heads")
+        if heads is not None and heads % kv_heads:
+            raise ValueError(f"must divide heads ({heads})")
+        return kv_heads
 
 
 class LmPriorOutputs(Outputs):

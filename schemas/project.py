@@ -5,13 +5,13 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import Outputs, Section
+from .base import Outputs, Procs, Section
 
 
 class ProjectConfig(Section):
     channels: Literal[5, 66] = 5    # 66 = 64 Doppler bins + range + azimuth (full geometry)
     scheduler: str = "threads"  # threads | processes | tcp://host:port (dask.distributed)
-    workers: int = Field(2, ge=1)
+    workers: Procs = 2
     inflater: Literal["libdeflate", "isal"] = "libdeflate"
     on_bad_frame: Literal["fail", "nan"] = "fail"  # nan: write NaNs, list it in bad_frames
 

@@ -5,16 +5,17 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import ContentFile, Outputs, Section
+from .base import ContentFile, Outputs, Section, Seed
 
 
 class ScoreConfig(Section):
     # A predictions JSONL to score instead of decode's output (in the recipe by its content).
     predictions: ContentFile | None = None
     format: Literal["prose", "json"] | None = None  # None: decode's format, else captions'
-    bootstrap: int = Field(1000, ge=0)      # bootstrap replicates for the CIs (0: no CIs)
+    # bootstrap replicates for the CIs (0: no CIs)
+    bootstrap: int = Field(1000, ge=0, le=1_000_000)
     ci_level: float = Field(0.95, gt=0, lt=1)
-    seed: int = 0
+    seed: Seed = 0
     qualitative_per_weather: int = Field(2, ge=0, le=8)  # frames per weather in qualitative.png
 
 

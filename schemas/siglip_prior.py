@@ -3,28 +3,37 @@ corpus of random simulated camera scenes, standing in for the paper's pretrained
 as `lm_prior` stands in for pretrained Qwen (decision 0067)."""
 from __future__ import annotations
 
-from pydantic import Field, PositiveInt
+from pydantic import Field, ValidationInfo, field_validator
 
-from .base import Outputs, Section
+from .base import (AzimuthDeg, BatchSize, Count, Decay, Epochs, LearningRate, Outputs, Procs,
+                   RangeM, Section, Seed)
 from .teacher import SiglipDemoConfig
 
 
 class SiglipPriorConfig(Section):
     enabled: bool = True
-    corpus_size: PositiveInt = 4000   # random scenes rendered for pretraining (none from the dataset)
-    holdout: int = Field(400, ge=1)   # of them, held out for the validation loss
-    epochs: PositiveInt = 3
-    batch_size: PositiveInt = 64
-    lr: float = 2e-3
-    weight_decay: float = 0.05
+    corpus_size: Count = 4000   # random scenes rendered for pretraining (none from the dataset)
+    holdout: Count = 400   # of them, held out for the validation loss
+    epochs: Epochs = 3
+    batch_size: BatchSize = 64
+    lr: LearningRate = 2e-3
+    weight_decay: Decay = 0.05
     # Weight of the two-view term: patch tokens of one scene under two looks (road, light,
     # weather) are pulled together; 0 renders one view and drops the term.
-    invariance: float = Field(0.1, ge=0)
-    seed: int = 0
-    workers: PositiveInt = 2          # rendering processes; the corpus does not depend on it
-    fov_max_range_m: float = 80.0     # the objects a caption counts (as captions/align)
-    fov_max_abs_azimuth_deg: float = 53.0
+    invariance: Decay = 0.1
+    seed: Seed = 0
+    workers: Procs = 2  # rendering processes; the corpus does not depend on it
+    fov_max_range_m: RangeM = 80.0  # the objects a caption counts (as captions/align)
+    fov_max_abs_azimuth_deg: AzimuthDeg = 53.0
     vision: SiglipDemoConfig = Field(default_factory=SiglipDemoConfig)
+
+    @field_validator("holdout")
+    @classmethod
+    def _holdout_fits(cls, holdout: int, info: ValidationInfo) -> int:
+        corpus = info.data.get("corpus_size")
+        if corpus is not None and holdout >= corpus:
+            raise ValueError(f"must be smaller than corpus_size ({corpus})")
+        return holdout
 
 
 class SiglipPriorOutputs(Outputs):

@@ -5,22 +5,23 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import Outputs, Section
+from .base import Count, Outputs, Procs, Section, Seed, SequenceId
 
 
 class SimulateConfig(Section):
     geometry: Literal["full", "demo", "test"] = "demo"
-    frames_per_sequence: int = Field(40, ge=1)
+    frames_per_sequence: Count = 40
     # Frames of each sequence outside Table II (the demo's extra train ones), so more scenes can
     # cost no more frames; None: frames_per_sequence. 48 × 20 lost to 48 × 40 (decision 0068).
-    extra_frames_per_sequence: int | None = Field(None, ge=1)
-    sequences: list[int] | None = None  # None: the paper's 19 (Table II) + the demo's extras
+    extra_frames_per_sequence: Count | None = None
+    # None: the paper's 19 (Table II) + the demo's extras
+    sequences: list[SequenceId] | None = None
     # Keep every n-th 10 Hz frame: the demo's few frames then span a longer drive (more
     # objects entering and leaving), which a model needs to learn counts from radar.
-    frame_stride: int = Field(5, ge=1)
-    seed: int = 0
+    frame_stride: int = Field(5, ge=1, le=10_000)
+    seed: Seed = 0
     label_version: Literal["v1.0", "v1.0-short", "v1.1", "v2.0", "v2.0-oneline", "v2.1"] = "v1.0"
-    workers: int = Field(2, ge=1)  # parallel processes (sequences); the files do not depend on it
+    workers: Procs = 2  # parallel processes (sequences); the files do not depend on it
 
 
 class SimulateOutputs(Outputs):

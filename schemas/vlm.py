@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from .base import Section
 
 
 class VlmConfig(Section):
-    path: str | None = None  # local Qwen2.5-VL directory, loaded offline (paper); None = lm_prior's
-    hidden_size: int = 128   # must equal the model's text hidden size (2048 for Qwen2.5-VL-3B)
+    # local Qwen2.5-VL directory, loaded offline (paper); None = lm_prior's
+    path: str | None = None
+    # must equal the model's text hidden size (2048 for Qwen2.5-VL-3B)
+    hidden_size: int = Field(128, ge=1, le=65_536)
     dtype: Literal["float32", "bfloat16", "float16"] = "float32"

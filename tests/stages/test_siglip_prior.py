@@ -145,7 +145,7 @@ def test_the_invariance_term_pulls_two_looks_of_a_scene_together(inputs, tmp_pat
 
 
 def test_a_holdout_as_large_as_the_corpus_is_a_clear_error(inputs, tmp_path):
-    with pytest.raises(ValueError, match="holdout .* must be smaller"):
+    with pytest.raises(ValueError, match=r"holdout[\s\S]*must be smaller"):  # at load
         _run(inputs, tmp_path, holdout=96)
 
 

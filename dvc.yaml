@@ -159,13 +159,13 @@ stages:
     - stages/kradar/__init__.py
     - stages/kradar/camera.py
     - stages/kradar/camera_corpus.py
-    - stages/kradar/fingerprint.py
     - stages/kradar/geometry.py
     - stages/kradar/scene.py
     - stages/siglip_prior.py
-    - stages/teacher.py
     - stages/training/__init__.py
     - stages/training/schedule.py
+    - stages/vlm/__init__.py
+    - stages/vlm/siglip.py
     - .pipeline/refs/ingest.json
     outs:
     - .pipeline/refs/siglip_prior.json:
@@ -190,6 +190,8 @@ stages:
     - stages/kradar/__init__.py
     - stages/kradar/fingerprint.py
     - stages/teacher.py
+    - stages/vlm/__init__.py
+    - stages/vlm/siglip.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/siglip_prior.json
     outs:
@@ -276,6 +278,7 @@ stages:
     - stages/vlm/loading.py
     - stages/vlm/lora.py
     - stages/vlm/prompts.py
+    - stages/vlm/sensors.py
     - stages/vlm/tokenizer.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json
@@ -298,7 +301,6 @@ stages:
     - schemas/__init__.py
     - schemas/base.py
     - schemas/decode.py
-    - schemas/finetune.py
     - schemas/vlm.py
     - stages/__init__.py
     - stages/common/__init__.py
@@ -306,7 +308,6 @@ stages:
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/decode.py
-    - stages/finetune.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
     - stages/nn/camera_encoder.py
@@ -317,18 +318,15 @@ stages:
     - stages/training/__init__.py
     - stages/training/checkpoint.py
     - stages/training/data.py
-    - stages/training/ddp.py
-    - stages/training/schedule.py
-    - stages/training/seed.py
     - stages/vlm/__init__.py
     - stages/vlm/captioner.py
-    - stages/vlm/checkpoint.py
     - stages/vlm/data.py
     - stages/vlm/features.py
     - stages/vlm/generate.py
     - stages/vlm/loading.py
     - stages/vlm/lora.py
     - stages/vlm/prompts.py
+    - stages/vlm/sensors.py
     - stages/vlm/tokenizer.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json

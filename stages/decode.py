@@ -67,8 +67,8 @@ def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[s
     kept so the swap test can run substituted inputs through it."""
     from safetensors.torch import load_file
 
-    from stages.finetune import (camera_records, device, encode_radar,
-                                 radar_encoder_and_frames)
+    from stages.vlm.sensors import (camera_records, device, encode_radar,
+                                    radar_encoder_and_frames)
     from stages.nn.camera_encoder import CameraEncoder
     from stages.nn.projector import Projector
     from stages.training.checkpoint import load_align

@@ -22,6 +22,7 @@ from artifacts.view import Artifact
 from schemas.finetune import FinetuneConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import track
+from stages.vlm.sensors import camera_records, device, encode_radar
 
 
 def run(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
@@ -69,46 +70,6 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
     return job
 
 
-def encode_radar(inputs: Mapping[str, Artifact], frame_ids: list[str], cache: Path) -> Path:
-    """Frozen Stage 1 encoder tokens (N, T, 512) for `frame_ids`, computed once into `cache`."""
-    if cache.is_file():
-        return cache
-    from stages.training.checkpoint import save_tensors_atomic
-    from stages.vlm.features import encode
-
-    encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
-    tokens = encode(encoder, frames, "finetune: encoding radar")
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    save_tensors_atomic(cache, {"tokens": tokens})
-    return cache
-
-
-def radar_encoder_and_frames(inputs: Mapping[str, Artifact], frame_ids: list[str]):
-    """The frozen Stage 1 encoder (eval mode) and the standardised radar inputs of `frame_ids`."""
-    from stages.training.checkpoint import load_align
-    from stages.training.data import RadarFrames, load_stats
-
-    encoder, _, _ = load_align(inputs["align"].path)
-    encoder.requires_grad_(False)
-    encoder.eval()
-    project = inputs["project"]
-    return encoder, RadarFrames(project.path, frame_ids, load_stats(project.file("stats.json")))
-
-
-def camera_records(ingest: Artifact, frame_ids: list[str]) -> list[dict]:
-    """ingest's frames.jsonl records (for their camera file) in `frame_ids` order."""
-    from stages.common.frames import read_frames
-
-    found = {rec["frame_id"]: {"frame_id": rec["frame_id"],
-                               "files": {"camera": rec["files"]["camera"]}}
-             for rec in read_frames(ingest.path)}
-    missing = [fid for fid in frame_ids if fid not in found]
-    if missing:
-        raise ValueError(f"{ingest.file('frames.jsonl')}: no camera record for frame "
-                         f"{missing[0]!r}")
-    return [found[fid] for fid in frame_ids]
-
-
 def build_captioner(job: dict, trainable: bool):
     """The frozen VLM + LoRA + projector (+ camera encoder) of a job; fresh adapters when
     `trainable`, else none attached (decode loads its own)."""
@@ -140,18 +101,6 @@ def build_captioner(job: dict, trainable: bool):
     projector.requires_grad_(True)
     captioner = RadarCaptioner(lm, projector, tok, job["format"], n_tokens, encoder)
     return captioner.to(device()), tok
-
-
-def device():
-    """The first GPU when there is one (paper profile), else the CPU. Under torchrun each rank
-    takes the GPU of its LOCAL_RANK."""
-    import os
-
-    import torch
-
-    if torch.cuda.is_available():
-        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-    return torch.device("cpu")
 
 
 def projector_tokens(job: dict) -> int:

@@ -79,7 +79,7 @@ def dataset_val(inputs: Mapping[str, Artifact], cfg: SiglipPriorConfig):
     import torch
 
     from stages.common.frames import fov_objects, read_frames
-    from stages.teacher import preprocess
+    from stages.vlm.siglip import preprocess
 
     frames = [r for r in read_frames(inputs["ingest"].path) if r["split"] == "val"]
     if not frames:
@@ -98,7 +98,7 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
     import torch
 
     from stages.kradar.camera_corpus import render_corpus
-    from stages.teacher import pixel_values
+    from stages.vlm.siglip import pixel_values
     from stages.training.schedule import warmup_capped_cosine
 
     if cfg.holdout >= cfg.corpus_size:

@@ -15,6 +15,7 @@ from artifacts.view import Artifact
 from schemas.siglip_prior import SiglipPriorConfig, SiglipPriorOutputs
 from schemas.teacher import TeacherConfig
 from stages import siglip_prior, teacher
+from stages.vlm import siglip
 from stages.kradar.camera_corpus import render_corpus
 
 SMALL = {"corpus_size": 96, "holdout": 24, "epochs": 6, "batch_size": 16, "lr": 3e-3,
@@ -56,7 +57,7 @@ def _run(inputs, root, **over):
 
 
 def test_corpus_is_seeded_varied_and_independent_of_workers():
-    transform = functools.partial(teacher.pixel_values, image_size=16)
+    transform = functools.partial(siglip.pixel_values, image_size=16)
     a, scenes_a = render_corpus("test", 300, transform, seed=3, workers=1)
     b, scenes_b = render_corpus("test", 300, transform, seed=3, workers=2)
     assert a.shape == (300, 1, 3, 16, 16) and a.dtype == np.float16
@@ -73,7 +74,7 @@ def test_corpus_is_seeded_varied_and_independent_of_workers():
 
 
 def test_second_views_show_the_same_objects_in_another_look():
-    transform = functools.partial(teacher.pixel_values, image_size=16)
+    transform = functools.partial(siglip.pixel_values, image_size=16)
     two, scenes = render_corpus("test", 40, transform, seed=1, views=2)
     assert two.shape == (40, 2, 3, 16, 16)
     # another road, light or weather: the views differ, by far more than sensor noise
@@ -130,7 +131,7 @@ def test_the_invariance_term_pulls_two_looks_of_a_scene_together(inputs, tmp_pat
     scene than the same tower trained without it (0: one view, no term)."""
     from transformers import SiglipVisionModel
 
-    transform = functools.partial(teacher.pixel_values, image_size=32)
+    transform = functools.partial(siglip.pixel_values, image_size=32)
     pairs, _ = render_corpus("test", 32, transform, seed=99, views=2)
     x = torch.from_numpy(pairs.astype(np.float32))
     spread = {}
@@ -169,7 +170,7 @@ def test_teacher_loads_the_trained_tower(inputs, tmp_path):
     cam = json.loads((inputs["ingest"].path / "frames.jsonl").read_text()
                      .splitlines()[0])["files"]["camera"]
     with torch.no_grad():
-        ref = model(pixel_values=torch.from_numpy(teacher.preprocess(cam, 32))[None])
+        ref = model(pixel_values=torch.from_numpy(siglip.preprocess(cam, 32))[None])
     np.testing.assert_allclose(group["tokens"][0, 0], ref.last_hidden_state[0].mean(0).numpy(),
                                rtol=1e-5, atol=1e-5)
 

@@ -13,6 +13,7 @@ from PIL import Image
 from artifacts.view import Artifact
 from schemas.teacher import TeacherConfig, TeacherOutputs
 from stages import teacher
+from stages.vlm import siglip
 
 SEQS = {"1": "train", "2": "val", "3": "test"}
 
@@ -81,7 +82,7 @@ def test_local_siglip_directory_tokens_are_pooled_patches(ingest, siglip_dir, tm
     model = SiglipVisionModel.from_pretrained(str(siglip_dir)).eval()
     cam = json.loads((ingest.path / "frames.jsonl").read_text().splitlines()[1])["files"]["camera"]
     with torch.no_grad():
-        px = torch.from_numpy(teacher.preprocess(cam, 32))[None]
+        px = torch.from_numpy(siglip.preprocess(cam, 32))[None]
         patches = model(pixel_values=px).last_hidden_state[0].reshape(4, 4, 24)
     expected = patches.reshape(2, 2, 2, 2, 24).mean((1, 3)).reshape(4, 24)
     np.testing.assert_allclose(tokens[1], expected.numpy(), rtol=1e-5, atol=1e-5)
@@ -95,7 +96,7 @@ def test_preprocessing_matches_siglip_image_processor(ingest):
         left = im.convert("RGB").crop((0, 0, im.width // 2, im.height))
     ref = SiglipImageProcessorPil(size={"height": 32, "width": 32})(
         images=left, return_tensors="np")["pixel_values"][0]
-    np.testing.assert_allclose(teacher.preprocess(cam, 32), ref, atol=1e-5)
+    np.testing.assert_allclose(siglip.preprocess(cam, 32), ref, atol=1e-5)
 
 
 def test_demo_model_is_deterministic_and_grid_sets_token_count(ingest, tmp_path):

@@ -40,7 +40,6 @@ stages:
     - stages/common/__init__.py
     - stages/common/frames.py
     - stages/common/jsonl.py
-    - stages/common/progress.py
     - stages/ingest.py
     - stages/kradar/__init__.py
     - stages/kradar/errors.py
@@ -99,6 +98,7 @@ stages:
     - stages/captioning/vocab.py
     - stages/captions.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - .pipeline/refs/ingest.json
@@ -361,6 +361,7 @@ stages:
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py
     - stages/common/__init__.py
+    - stages/common/frames.py
     - stages/common/jsonl.py
     - stages/score.py
     - .pipeline/refs/ingest.json

@@ -18,6 +18,9 @@ class Artifact:
     key: str
     path: Path
     manifest: dict[str, Any] = field(default_factory=dict)
+    # Where root-relative data paths in this artifact resolve (e.g. ingest's frames.jsonl):
+    # set by the consumer's runner from its own config and store, never stored in the artifact.
+    roots: tuple[Path, ...] = ()
 
     @property
     def outputs(self) -> dict[str, Any]:

@@ -19,7 +19,7 @@ import zarr
 def main(store: str) -> None:
     counts = {}
     ingest = json.load(open(f"{store}/refs/ingest.json"))["key"]
-    for path in glob.glob(f"{store}/objects/ingest/{ingest}/frames.jsonl"):
+    for path in glob.glob(f"{store}/objects/ingest/{ingest}/parts/*/frames.jsonl"):
         for line in open(path):
             r = json.loads(line)
             counts[r["frame_id"]] = (r["split"], sum(

@@ -3,7 +3,7 @@ any stage: keys chain statically, because each input key is itself a recipe key.
 from __future__ import annotations
 
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,11 @@ class StagePlan:
     recipe: dict[str, Any]            # what the key hashes (kept in refs to explain staleness)
     code_modules: dict[str, str]      # module -> normalised hash (names the module that changed)
     inputs: tuple[str, ...]
+    # Per-sequence stage: sequence -> the recipe of its part (docs/store.md §1.3) and its key.
+    seq_recipes: dict[int, dict[str, Any]] = field(default_factory=dict)
+    sequences: dict[int, str] = field(default_factory=dict)
+    # Per-sequence input -> the sequences of it this stage reads (its key covers only those).
+    reads: dict[str, tuple[int, ...]] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -39,15 +44,25 @@ def _is_content_file(annotation: Any, info: Any = None) -> bool:
     return any(_is_content_file(arg) for arg in typing.get_args(annotation))
 
 
-def recipe_section(section: Any, where: str) -> Any:
+def _marker(info: Any) -> str | None:
+    extra = getattr(info, "json_schema_extra", None)
+    return extra.get("recipe") if isinstance(extra, dict) else None
+
+
+def recipe_section(section: Any, where: str, per_sequence: bool = False) -> Any:
     """A section's JSON value for the recipe: `ContentFile` values become their file's digest,
-    so moving a file changes nothing and editing it changes the key."""
+    so moving a file changes nothing and editing it changes the key. Fields marked
+    `location` (where data lives, e.g. `ingest.roots`) are in no key; fields marked `sequences`
+    (which sequences, e.g. `ingest.split`) are not in a per-sequence key."""
     from pydantic import BaseModel
 
     data = section.model_dump(mode="json")
     for name, info in type(section).model_fields.items():
         value = getattr(section, name)
-        if isinstance(value, BaseModel):
+        mark = _marker(info)
+        if mark == "location" or (per_sequence and mark == "sequences"):
+            data.pop(name, None)
+        elif isinstance(value, BaseModel):
             data[name] = recipe_section(value, f"{where}.{name}")
         elif value is not None and _is_content_file(info.annotation, info):
             try:
@@ -73,8 +88,18 @@ def enabled_stages(cfg: Any, table: StageTable) -> dict[str, tuple[str, ...]]:
     return out
 
 
-def plan(cfg: Any, table: StageTable, hasher: CodeHasher) -> dict[str, StagePlan]:
-    """Every enabled stage's key, recipe and code modules."""
+def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
+         data_cache: Path | None = None) -> dict[str, StagePlan]:
+    """Every enabled stage's key, recipe and code modules (docs/store.md §1, §1.3).
+
+    A per-sequence stage gets a key per sequence: its code, its config without the sequence
+    lists, the sequence and its split, its inputs' keys for that sequence (or whole keys of
+    non-sequence inputs) and the content identity of the sequence's source data. Any other
+    stage's recipe holds, for a per-sequence input, the keys of exactly the sequences it
+    reads (`StageSpec.reads`), so an edit of a split it does not read leaves its key alone.
+    `data_cache` (default: `data.json` beside the code cache) caches file identities."""
+    if data_cache is None and hasher.cache_file is not None:
+        data_cache = Path(hasher.cache_file).with_name("data.json")
     plans: dict[str, StagePlan] = {}
     for name, inputs in enabled_stages(cfg, table).items():
         spec = table.spec(name)
@@ -82,16 +107,55 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher) -> dict[str, StagePlan
             modules = hasher.module_hashes(spec.module)
         except CodeError as e:
             raise PipelineError(f"stage {name!r}: {e}") from None
-        recipe = {
+        code = combined_hash(modules)
+        whole = {i: plans[i].key for i in inputs if not plans[i].spec.per_sequence}
+        by_seq = [i for i in inputs if plans[i].spec.per_sequence]
+        recipe: dict[str, Any] = {
             "stage": name,
-            "code": combined_hash(modules),
+            "code": code,
             "config": {s: recipe_section(getattr(cfg, s), s) for s in spec.sections},
-            "inputs": {i: plans[i].key for i in inputs},
+            "inputs": whole,
             "schema_version": SCHEMA_VERSION,
         }
-        plans[name] = StagePlan(spec, recipe_key(recipe), recipe, modules, inputs)
+        seq_recipes: dict[int, dict[str, Any]] = {}
+        reads: dict[str, tuple[int, ...]] = {}
+        if spec.per_sequence:
+            seq_config = {s: recipe_section(getattr(cfg, s), s, per_sequence=True)
+                          for s in spec.sections}
+            data = spec.data(cfg, data_cache) if spec.data is not None else None
+            for seq, split in _sequences(cfg, table, spec).items():
+                r = {"stage": name, "code": code, "config": seq_config, "sequence": seq,
+                     "inputs": {**whole, **{i: plans[i].sequences.get(seq) for i in by_seq}},
+                     "schema_version": SCHEMA_VERSION}
+                if spec.sequences is None:  # its sequences are the split config's: it sees the split
+                    r["split"] = split
+                if data is not None:
+                    r["data"] = data.get(seq)
+                seq_recipes[seq] = r
+            for i in by_seq:
+                reads[i] = tuple(s for s in seq_recipes if s in plans[i].sequences)
+            recipe["sequences"] = {str(s): recipe_key(r) for s, r in seq_recipes.items()}
+        else:
+            splits = set(spec.reads(cfg))
+            recipe["reads"] = {}
+            for i in by_seq:
+                src = plans[i]
+                wanted = splits | set(src.spec.shared_splits)
+                reads[i] = tuple(s for s, r in src.seq_recipes.items() if r.get("split") in wanted)
+                recipe["reads"][i] = {"splits": sorted(splits),
+                                      "sequences": {str(s): src.sequences[s] for s in reads[i]}}
+        plans[name] = StagePlan(spec, recipe_key(recipe), recipe, modules, inputs, seq_recipes,
+                                {s: recipe_key(r) for s, r in seq_recipes.items()}, reads)
     hasher.save()
     return plans
+
+
+def _sequences(cfg: Any, table: StageTable, spec: StageSpec) -> dict[int, str | None]:
+    """A per-sequence stage's sequences -> split, in order."""
+    if spec.sequences is not None:
+        return dict(sorted(spec.sequences(cfg).items()))
+    lists = table.split_lists(cfg)
+    return dict(sorted((s, split) for split in spec.reads(cfg) for s in lists.get(split, ())))
 
 
 def descendants(graph: dict[str, tuple[str, ...]], start: str) -> list[str]:

@@ -5,10 +5,19 @@ module (and so without importing torch). Stage modules are imported only to run 
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from schemas.config import PipelineConfig
+
+SPLITS = ("train", "val", "test")
+TRAIN_VAL = ("train", "val")
+
+
+def _all_splits(cfg: Any) -> tuple[str, ...]:
+    return SPLITS
 
 
 @dataclass(frozen=True)
@@ -19,6 +28,26 @@ class StageSpec:
     partitioned: bool = False       # commits one partition (sequence) at a time
     enabled: Callable[[PipelineConfig], bool] = lambda cfg: True
     extra_sections: tuple[str, ...] = ()  # other config sections it reads (passed as kwargs)
+    # -- what it reads of the sequences (docs/store.md §1.3) --
+    # A per-sequence stage's content is one part per sequence, each a function of that sequence
+    # alone (and of its non-sequence inputs): it gets a static key per sequence.
+    per_sequence: bool = False
+    # The splits it reads. A per-sequence stage covers the split config's sequences of these
+    # splits; any other stage reads only these sequences of its per-sequence inputs, so its key
+    # follows their per-sequence keys and nothing else of those inputs.
+    reads: Callable[[PipelineConfig], tuple[str, ...]] = _all_splits
+    # Per-sequence stage: its sequences -> their split (None: not in the split config), when
+    # they are not the split config's (simulate simulates its own list).
+    sequences: Callable[[PipelineConfig], Mapping[int, str | None]] | None = None
+    # Per-sequence stage: the splits its artifact-level files depend on (project's stats.json on
+    # the train sequences); a consumer's key covers these sequences too.
+    shared_splits: tuple[str, ...] = ()
+    # Per-sequence stage: the content identity of each sequence's source data, computed without
+    # running the stage ((cfg, cache file) -> {seq: {root-relative file: identity}}).
+    data: Callable[[PipelineConfig, Path | None], Mapping[int, Any]] | None = None
+    # The roots that root-relative data paths in its artifact resolve against, under the
+    # consumer's own config and store ((cfg, the stage's loaded inputs) -> roots).
+    roots: Callable[[PipelineConfig, Mapping[str, Any]], tuple[Path, ...]] | None = None
 
     @property
     def section(self) -> str:
@@ -61,25 +90,59 @@ def _score_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
     return ("ingest", "project", "captions") + (() if cfg.score.predictions else ("decode",))
 
 
+def _splits(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
+    return lambda cfg: names
+
+
+def _simulated(cfg: PipelineConfig) -> dict[int, str | None]:
+    from schemas.simulate import simulated_sequences
+
+    return {s: cfg.ingest.split.of(s) for s in simulated_sequences(cfg.simulate)}
+
+
+def _ingest_data(cfg: PipelineConfig, cache: Path | None) -> Mapping[int, Any]:
+    """K-RADAR source: each split sequence's files by content (stages/kradar/identity.py)."""
+    if cfg.ingest.source != "kradar":
+        return {}
+    from stages.kradar.identity import sequences_identity
+
+    wanted = [s for split in SPLITS for s in getattr(cfg.ingest.split, split)]
+    return sequences_identity(cfg.ingest.roots, wanted, cache)
+
+
+def _ingest_roots(cfg: PipelineConfig, inputs: Mapping[str, Any]) -> tuple[Path, ...]:
+    """Where frames.jsonl's root-relative paths resolve: the simulate artifact of the consumer's
+    own store, or its own ingest.roots."""
+    if cfg.ingest.source == "sim":
+        return (inputs["simulate"].path / "parts",)
+    return tuple(Path(r) for r in cfg.ingest.roots)
+
+
 STAGES: tuple[StageSpec, ...] = (
-    StageSpec("simulate", "stages.simulate", _always(),
-              enabled=lambda cfg: cfg.ingest.source == "sim"),
-    StageSpec("ingest", "stages.ingest", _ingest_inputs),
-    StageSpec("project", "stages.project", _always("ingest"), partitioned=True),
-    StageSpec("captions", "stages.captions", _always("ingest")),
+    StageSpec("simulate", "stages.simulate", _always(), partitioned=True, per_sequence=True,
+              sequences=_simulated, enabled=lambda cfg: cfg.ingest.source == "sim"),
+    StageSpec("ingest", "stages.ingest", _ingest_inputs, partitioned=True, per_sequence=True,
+              data=_ingest_data, roots=_ingest_roots),
+    StageSpec("project", "stages.project", _always("ingest"), partitioned=True,
+              per_sequence=True, shared_splits=("train",)),
+    StageSpec("captions", "stages.captions", _always("ingest"), per_sequence=True),
     StageSpec("lm_prior", "stages.lm_prior", _always("captions"), enabled=_lm_prior_enabled,
-              extra_sections=("vlm",)),
+              extra_sections=("vlm",), reads=_splits("train")),
+    # Its recipe reads only the val frames (a transfer measurement) and the geometry.
     StageSpec("siglip_prior", "stages.siglip_prior", _always("ingest"),
-              enabled=_siglip_prior_enabled),
-    StageSpec("teacher", "stages.teacher", _teacher_inputs, partitioned=True),
+              enabled=_siglip_prior_enabled, reads=_splits("val")),
+    StageSpec("teacher", "stages.teacher", _teacher_inputs, partitioned=True, per_sequence=True,
+              reads=lambda cfg: tuple(cfg.teacher.splits)),
     StageSpec("align", "stages.align", _with_lm_prior("ingest", "project", "teacher"),
-              extra_sections=("vlm",)),
+              extra_sections=("vlm",), reads=_splits(*TRAIN_VAL)),
     StageSpec("finetune", "stages.finetune",
-              _with_lm_prior("ingest", "project", "captions", "align"), extra_sections=("vlm",)),
+              _with_lm_prior("ingest", "project", "captions", "align"), extra_sections=("vlm",),
+              reads=_splits(*TRAIN_VAL)),
     StageSpec("decode", "stages.decode",
               _with_lm_prior("ingest", "project", "captions", "align", "finetune"),
-              extra_sections=("vlm",)),
-    StageSpec("score", "stages.score", _score_inputs),
+              extra_sections=("vlm",), reads=_splits("test")),
+    # The prior baseline is the modal train caption; the rest is the test split.
+    StageSpec("score", "stages.score", _score_inputs, reads=_splits("train", "test")),
 )
 
 
@@ -99,12 +162,18 @@ def default_outputs_model(stage: str) -> type:
     return getattr(import_module(f"schemas.{stage}"), f"{camel(stage)}Outputs")
 
 
+def split_lists(cfg: Any) -> dict[str, list[int]]:
+    """The split config: split -> its sequence ids."""
+    return {s: list(getattr(cfg.ingest.split, s)) for s in SPLITS}
+
+
 @dataclass(frozen=True)
 class StageTable:
     stages: tuple[StageSpec, ...]
     config_model: type = PipelineConfig
     outputs_model: Callable[[str], type] = default_outputs_model
     profile: str | None = None  # default YAML profile; None: pipeline/profiles/demo.yaml
+    split_lists: Callable[[Any], Mapping[str, list[int]]] = split_lists
 
     def spec(self, name: str) -> StageSpec:
         for s in self.stages:

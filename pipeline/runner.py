@@ -7,7 +7,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from artifacts.manifest import StoreError, check_name
@@ -121,7 +121,7 @@ class Runner:
         module = self._import(p)
         section = getattr(self.cfg, p.spec.section)
         extras = {s: getattr(self.cfg, s) for s in p.spec.extra_sections}
-        inputs: dict[str, Artifact] = {i: self.store.load(i, self.plans[i].key) for i in p.inputs}
+        inputs = self._inputs(p)
         started = time.perf_counter()
         parts_done: dict[str, str] | None = None
         counts = None
@@ -150,6 +150,35 @@ class Runner:
             self.store.discard(staging)
         return counts
 
+    def _inputs(self, p: StagePlan) -> dict[str, Artifact]:
+        """The stage's view of its inputs: a per-sequence input shows only the sequences the
+        stage reads (those its key covers), and root-relative data paths get the roots this
+        run's config and store resolve them against (docs/store.md §1.3, §1.4)."""
+        out: dict[str, Artifact] = {}
+        for i in p.inputs:
+            art = self.store.load(i, self.plans[i].key)
+            spec = self.plans[i].spec
+            if i in p.reads:
+                wanted = {str(s) for s in p.reads[i]}
+                parts = {n: e for n, e in art.manifest.get("partitions", {}).items() if n in wanted}
+                art = replace(art, manifest={**art.manifest, "partitions": parts})
+            if spec.roots is not None:
+                own = {j: self.store.load(j, self.plans[j].key) for j in self.plans[i].inputs}
+                art = replace(art, roots=tuple(spec.roots(self.cfg, own)))
+            out[i] = art
+        return out
+
+    def _partition_recipe(self, p: StagePlan, name: str, fp: Any) -> dict[str, Any]:
+        if not p.spec.per_sequence:
+            return {"stage": p.name, "code": p.recipe["code"], "config": p.recipe["config"],
+                    "partition": name, "fingerprint": str(fp),
+                    "schema_version": p.recipe["schema_version"]}
+        seq = int(name) if name.isdigit() else None
+        if seq not in p.seq_recipes:
+            raise StageFailed(f"stage {p.name!r} failed: partition {name!r} is not one of its "
+                              f"sequences under this config ({sorted(p.seq_recipes)})")
+        return {**p.seq_recipes[seq], "partition": name, "fingerprint": str(fp)}
+
     def _run_partitions(self, p: StagePlan, module: Any, section: Any,
                         inputs: Mapping[str, Artifact], extras: dict[str, Any],
                         force: bool) -> tuple[dict[str, str], dict[str, int]]:
@@ -159,23 +188,27 @@ class Runner:
                               f"name -> fingerprint, got {type(fingerprints).__name__}")
         counts = {"ran": 0, "cached": 0, "restored": 0}
         done: dict[str, str] = {}
+        todo: list[tuple[str, str, dict[str, Any]]] = []
         for name, fp in fingerprints.items():
             try:
                 check_name(name, "partition name", f"stage {p.name!r}")
             except StoreError as e:
                 raise StageFailed(f"stage {p.name!r} failed: {e}") from None
-            precipe = {"stage": p.name, "code": p.recipe["code"], "config": p.recipe["config"],
-                       "partition": name, "fingerprint": str(fp),
-                       "schema_version": p.recipe["schema_version"]}
+            precipe = self._partition_recipe(p, name, fp)
             pkey = recipe_key(precipe)
             done[name] = pkey
             if not force and self.store.has_partition(p.name, pkey):
                 counts["cached"] += 1
-                continue
-            if not force and self.remote is not None and self.remote.has_partition(p.name, pkey):
+            elif not force and self.remote is not None and self.remote.has_partition(p.name, pkey):
                 self.remote.pull_partition(self.store, p.name, pkey)
                 counts["restored"] += 1
-                continue
+            else:
+                todo.append((name, pkey, precipe))
+        if todo and hasattr(module, "run_partitions"):
+            counts["ran"] += self._run_batch(p, module, section, inputs, extras, force, todo)
+            counts["cached"] += len(todo) - counts["ran"]
+            return done, counts
+        for name, pkey, precipe in todo:
             with self._locked(p.name, pkey):
                 if not force and self.store.has_partition(p.name, pkey):
                     counts["cached"] += 1
@@ -194,6 +227,40 @@ class Runner:
                     self.store.discard(staging)
             counts["ran"] += 1
         return done, counts
+
+    def _run_batch(self, p: StagePlan, module: Any, section: Any,
+                   inputs: Mapping[str, Artifact], extras: dict[str, Any], force: bool,
+                   todo: list[tuple[str, str, dict[str, Any]]]) -> int:
+        """Partitions a stage computes together (`run_partitions(cfg, inputs, jobs, done)`,
+        e.g. in a process pool): each is locked, staged and committed on its own as `done`
+        reports it, so a killed batch keeps what finished. Returns how many ran."""
+        locks, stagings, jobs = [], {}, {}
+        try:
+            for name, pkey, precipe in sorted(todo, key=lambda t: t[1]):  # one lock order
+                locks.append(self._locked(p.name, pkey))
+                if not force and self.store.has_partition(p.name, pkey):
+                    continue
+                self.store.clean_staging(p.name, pkey)
+                stagings[name] = (self.store.staging(p.name, pkey), precipe)
+                jobs[name] = (stagings[name][0].out, self.store.scratch_dir(p.name, pkey))
+
+            def done(name: str, summary: Any) -> None:
+                staging, precipe = stagings[name]
+                summary = self._json_object(p, f"partition {name!r} summary", summary)
+                try:
+                    self.store.commit_partition(staging, name, precipe, summary)
+                except StoreError as e:
+                    raise StageFailed(f"stage {p.name!r} failed: partition {name!r}: {e}") from None
+
+            if jobs:
+                self._call(p, "partitions batch", module.run_partitions, section, inputs, jobs,
+                           done, **extras)
+            return len(jobs)
+        finally:
+            for staging, _ in stagings.values():
+                self.store.discard(staging)
+            for lock in reversed(locks):
+                lock.__exit__(None, None, None)
 
     # -- helpers ----------------------------------------------------------------------------
     def _import(self, p: StagePlan) -> Any:

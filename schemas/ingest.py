@@ -41,8 +41,11 @@ class SplitConfig(Section):
 
 class IngestConfig(Section):
     source: Literal["sim", "kradar"] = "sim"
-    roots: list[str] = Field(default_factory=list)  # K-RADAR root folders (source: kradar)
-    split: SplitConfig = Field(default_factory=SplitConfig)
+    # K-RADAR root folders (source: kradar). Where the data is, not what it is: no key holds
+    # them; the data's content identity does (two mount points share keys; docs/store.md §1.3).
+    roots: list[str] = Field(default_factory=list, json_schema_extra={"recipe": "location"})
+    # A sequence's key holds its own split, not the lists (docs/store.md §1.3).
+    split: SplitConfig = Field(default_factory=SplitConfig, json_schema_extra={"recipe": "sequences"})
     on_bad_frame: Literal["quarantine", "fail"] = "quarantine"
     # Tesseract geometry to expect; None: the simulate artifact's (sim) or "full" (kradar).
     geometry: Literal["full", "demo", "test"] | None = None

@@ -14,8 +14,9 @@ class SimulateConfig(Section):
     # Frames of each sequence outside Table II (the demo's extra train ones), so more scenes can
     # cost no more frames; None: frames_per_sequence. 48 × 20 lost to 48 × 40 (decision 0068).
     extra_frames_per_sequence: Count | None = None
-    # None: the paper's 19 (Table II) + the demo's extras
-    sequences: list[SequenceId] | None = None
+    # None: the paper's 19 (Table II) + the demo's extras. Not in a sequence's own key: adding a
+    # sequence simulates only that one (docs/store.md §1.3).
+    sequences: list[SequenceId] | None = Field(None, json_schema_extra={"recipe": "sequences"})
     # Keep every n-th 10 Hz frame: the demo's few frames then span a longer drive (more
     # objects entering and leaving), which a model needs to learn counts from radar.
     frame_stride: int = Field(5, ge=1, le=10_000)
@@ -28,3 +29,13 @@ class SimulateOutputs(Outputs):
     sequences: list[int]
     n_frames: int
     geometry: str
+
+
+def simulated_sequences(cfg: SimulateConfig) -> list[int]:
+    """The sequences a simulate config writes: its list, else the paper's 19 (Table II) and the
+    demo's extra train sequences. Static, so keys are computed without importing the simulator."""
+    from .ingest import DEMO_EXTRA_TRAIN, PAPER_TEST, PAPER_TRAIN, PAPER_VAL
+
+    if cfg.sequences is not None:
+        return sorted(set(cfg.sequences))
+    return sorted(PAPER_TRAIN + PAPER_VAL + PAPER_TEST) + DEMO_EXTRA_TRAIN

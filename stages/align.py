@@ -42,7 +42,7 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
 
     from stages.training.data import load_stats
 
-    frames = read_frames(inputs["ingest"].path)
+    frames = read_frames(inputs["ingest"])
     project, teacher = inputs["project"], inputs["teacher"]
 
     def ids_in(art: Artifact, store: str) -> set[str]:

@@ -7,7 +7,8 @@ from pathlib import Path
 from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
 from stages.captioning import render
-from stages.common.jsonl import InputError, read_jsonl, write_jsonl
+from stages.common.frames import iter_frames
+from stages.common.jsonl import InputError, write_jsonl
 from stages.captioning.vocab import CLASS_WORDS
 from stages.common.progress import track
 
@@ -28,10 +29,9 @@ def caption_frame(frame: dict, cfg: CaptionsConfig) -> dict:
 
 
 def run(cfg: CaptionsConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
-    path = inputs["ingest"].file("frames.jsonl")
-    frames = list(read_jsonl(path, _FRAME_KEYS))
+    frames = list(iter_frames(inputs["ingest"], _FRAME_KEYS))
     rows, n_fov = [], 0
-    for lineno, frame in track(frames, "captions"):
+    for path, lineno, frame in track(frames, "captions"):
         for j, o in enumerate(frame["objects"]):
             missing = [k for k in _OBJECT_KEYS if k not in o]
             if missing:

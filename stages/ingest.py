@@ -1,5 +1,7 @@
 """`ingest` stage: index the frames of K-RADAR roots (or the simulator's tree) into
-`frames.jsonl`, quarantining bad frames into `quarantine.jsonl`.
+`frames.jsonl`, quarantining bad frames into `quarantine.jsonl`, one partition per sequence
+(`parts/<seq>/`), so a new or edited sequence re-indexes only itself. Its key covers the
+content of the files it reads (stages/kradar/identity.py), not the roots' paths.
 
 Per frame it parses the label (every version), matches the sensors through the label header,
 converts objects to the radar frame and checks the source files *cheaply*: the tesseract's MAT
@@ -22,28 +24,45 @@ QUARANTINE_FILE = "quarantine.jsonl"
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
+def _roots(cfg: IngestConfig, inputs: Mapping) -> tuple[list[Path], str]:
+    """(roots, geometry name): the simulate artifact's `parts/` (each partition is a sequence
+    folder) or the configured K-RADAR roots."""
+    if cfg.source == "sim":
+        sim = inputs["simulate"]
+        return [sim.path / "parts"], cfg.geometry or sim.outputs["geometry"]
+    if not cfg.roots:
+        raise ValueError("ingest.roots is empty: list the K-RADAR root folders "
+                         "(e.g. -s ingest.roots=[/data/kradar]) or use ingest.source=sim")
+    return [Path(r) for r in cfg.roots], cfg.geometry or "full"
+
+
+def _wanted(cfg: IngestConfig) -> set[int]:
+    return {s for split in (cfg.split.train, cfg.split.val, cfg.split.test) for s in split}
+
+
+def partitions(cfg: IngestConfig, inputs: Mapping) -> dict[str, str]:
+    """One partition per split sequence found in the roots (docs/store.md §1.3)."""
     from stages.kradar import index_check, reader
+
+    roots, _ = _roots(cfg, inputs)
+    found = reader.discover_sequences(roots)
+    index_check.check_roots(roots, found, _wanted(cfg))
+    return {str(seq): "" for seq in sorted(_wanted(cfg) & set(found))}
+
+
+def run_partition(cfg: IngestConfig, inputs: Mapping, name: str, out: Path,
+                  scratch: Path) -> dict:
+    """`frames.jsonl` and `quarantine.jsonl` of one sequence; file paths in them are relative
+    to the root the sequence was found in, which each consumer resolves (Artifact.roots)."""
+    from stages.kradar import reader
     from stages.kradar.errors import KradarError, LayoutError
     from stages.kradar.geometry import geometry as get_geometry
 
-    if cfg.source == "sim":
-        sim = inputs["simulate"]
-        roots = [sim.path / "tree"]
-        geo_name = cfg.geometry or sim.outputs["geometry"]
-    else:
-        if not cfg.roots:
-            raise ValueError("ingest.roots is empty: list the K-RADAR root folders "
-                             "(e.g. -s ingest.roots=[/data/kradar]) or use ingest.source=sim")
-        roots, geo_name = [Path(r) for r in cfg.roots], cfg.geometry or "full"
+    roots, geo_name = _roots(cfg, inputs)
     geo = get_geometry(geo_name)
-    found = reader.discover_sequences(roots)
-    wanted = {s for split in (cfg.split.train, cfg.split.val, cfg.split.test) for s in split}
-    index_check.check_roots(roots, found, wanted)
-    missing = sorted(wanted - set(found))
-    if missing:
-        print(f"ingest: warning: sequences {missing} of the split config are in no root",
-              file=sys.stderr)
+    seq = int(name)
+    path = reader.discover_sequences(roots)[seq]
+    root = path.parent
 
     frames: list[dict] = []
     quarantine: list[dict] = []
@@ -52,19 +71,16 @@ def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
         if cfg.on_bad_frame == "fail":
             raise type(err)(f"ingest stopped (on_bad_frame: fail): {err.reason}", err.file,
                             err.line) from None
-        quarantine.append({"frame_id": frame_id, "file": err.file, "line": err.line,
-                           "reason": err.reason, "kind": type(err).__name__})
+        quarantine.append({"frame_id": frame_id, "file": _relative(err.file, root),
+                           "line": err.line, "reason": err.reason, "kind": type(err).__name__})
 
-    from stages.common.progress import track
-
-    for seq in track(sorted(wanted & set(found)), "ingest sequences"):
-        path = found[seq]
+    def index() -> None:
         try:
             sequence = reader.read_sequence(seq, path)
             calib = reader.read_calibration(path, dz=cfg.dz_m)
         except KradarError as e:  # a sequence-level file is broken: none of its frames is usable
             bad(e, None)
-            continue
+            return
         seen: set[str] = set()
         for label_path in reader.label_paths(path):
             frame_id = None
@@ -85,21 +101,63 @@ def run(cfg: IngestConfig, inputs: Mapping, out: Path, scratch: Path) -> dict:
             frames.append({"frame_id": frame_id, "seq": seq, "split": cfg.split.of(seq),
                            "weather": sequence.weather, "road": sequence.road,
                            "time": sequence.time, "indices": frame.label.indices,
-                           "files": {k: str(Path(v).resolve()) for k, v in files.items()},
+                           "files": {k: _relative(v, root) for k, v in files.items()},
                            "objects": objects})
 
-    index_check.check_index(found, cfg.split.model_dump(), frames, quarantine, geo.name)
+    index()
     write_jsonl(out / FRAMES_FILE, frames)
     write_jsonl(out / QUARANTINE_FILE, quarantine)
-    if quarantine:
-        kinds = ", ".join(f"{n} {k}" for k, n in Counter(q["kind"] for q in quarantine).items())
-        print(f"ingest: quarantined {len(quarantine)} frame(s) of "
-              f"{len(frames) + len(quarantine)} ({kinds}); details in {QUARANTINE_FILE}",
+    return {"seq": seq, "split": cfg.split.of(seq), "n_frames": len(frames),
+            "quarantined": dict(Counter(q["kind"] for q in quarantine))}
+
+
+def finalize(cfg: IngestConfig, inputs: Mapping, parts: Mapping[str, tuple[Path, dict]],
+             out: Path) -> dict:
+    from stages.common.jsonl import read_jsonl
+    from stages.kradar import index_check, reader
+    from stages.kradar.geometry import geometry as get_geometry
+
+    roots, geo_name = _roots(cfg, inputs)
+    # Empty is an error (stages/kradar/index_check.py), judged on the whole index.
+    found = reader.discover_sequences(roots)
+    frames, quarantine = [], []
+    for name, (d, _) in parts.items():
+        root = found[int(name)].parent
+        frames += [rec for _, rec in read_jsonl(d / FRAMES_FILE, ("seq",))]
+        quarantine += [{**q, "file": str(root / q["file"]) if q.get("file") else q.get("file")}
+                       for _, q in read_jsonl(d / QUARANTINE_FILE, ())]
+    index_check.check_index(found, cfg.split.model_dump(), frames, quarantine,
+                            get_geometry(geo_name).name)
+    summaries = [s for _, s in parts.values()]
+    missing = sorted(_wanted(cfg) - {s["seq"] for s in summaries})
+    if missing:
+        print(f"ingest: warning: sequences {missing} of the split config are in no root",
               file=sys.stderr)
-    splits = Counter(f["split"] for f in frames)
-    return {"n_frames": len(frames), "geometry": geo.name, "n_quarantined": len(quarantine),
+    kinds: Counter = Counter()
+    for s in summaries:
+        kinds.update(s["quarantined"])
+    n_frames, n_bad = sum(s["n_frames"] for s in summaries), sum(kinds.values())
+    if n_bad:
+        print(f"ingest: quarantined {n_bad} frame(s) of {n_frames + n_bad} "
+              f"({', '.join(f'{n} {k}' for k, n in kinds.items())}); details in "
+              f"parts/<seq>/{QUARANTINE_FILE}", file=sys.stderr)
+    splits = Counter()
+    for s in summaries:
+        splits[s["split"]] += s["n_frames"]
+    return {"n_frames": n_frames, "geometry": get_geometry(geo_name).name, "n_quarantined": n_bad,
             "splits": {s: splits.get(s, 0) for s in ("train", "val", "test")},
-            "sequences": sorted({f["seq"] for f in frames}), "missing_sequences": missing}
+            "sequences": sorted(s["seq"] for s in summaries if s["n_frames"]),
+            "missing_sequences": missing}
+
+
+def _relative(path: str | Path | None, root: Path) -> str | None:
+    """A source file's path relative to its K-RADAR root (portable: docs/store.md §1.4)."""
+    if path is None:
+        return None
+    try:
+        return Path(path).relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
 
 
 def _check_tesseract(path: Path, shape: tuple[int, ...]) -> None:

@@ -21,7 +21,7 @@ from schemas.project import ProjectConfig
 
 def partitions(cfg: ProjectConfig, inputs: Mapping) -> dict[str, str]:
     ingest = inputs["ingest"]
-    by_seq = _frames_by_seq(ingest.path)
+    by_seq = _frames_by_seq(ingest)
     return {str(seq): _fingerprint(frames, ingest.outputs["geometry"])
             for seq, frames in sorted(by_seq.items())}
 
@@ -32,12 +32,13 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
 
     from stages.common.progress import track
     from stages.kradar.errors import KradarError
+    from stages.kradar.fingerprint import root_relative
     from stages.kradar.geometry import geometry as get_geometry
     from stages.kradar.projection import channel_names
     from stages.kradar.zarr_io import create_radar
 
     ingest = inputs["ingest"]
-    frames = _frames_by_seq(ingest.path).get(int(name))
+    frames = _frames_by_seq(ingest, [name]).get(int(name))
     if not frames:
         raise ValueError(f"project: sequence {name} has no frames in the ingest artifact")
     geo = get_geometry(ingest.outputs["geometry"])
@@ -55,8 +56,8 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
             if cfg.on_bad_frame == "fail":
                 raise KradarError(f"project: frame {frame['frame_id']}: {result}",
                                   frame["files"]["tesseract"])
-            bad.append({"frame_id": frame["frame_id"], "file": frame["files"]["tesseract"],
-                        "reason": result})
+            bad.append({"frame_id": frame["frame_id"], "reason": result,
+                        "file": root_relative(frame["files"]["tesseract"])})
             continue  # its chunk stays at the NaN fill value
         radar[i] = result
         values = result.reshape(len(names), -1).astype(np.float64)
@@ -192,11 +193,11 @@ def close_clients() -> None:
 # ---------------------------------------------------------------------------- fingerprints
 
 
-def _frames_by_seq(ingest_dir: Path) -> dict[int, list[dict]]:
+def _frames_by_seq(ingest, parts=None) -> dict[int, list[dict]]:
     from stages.common.frames import read_frames
 
     by_seq: dict[int, list[dict]] = {}
-    for frame in read_frames(ingest_dir):
+    for frame in read_frames(ingest, parts):
         by_seq.setdefault(frame["seq"], []).append(frame)
     return by_seq
 

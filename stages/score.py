@@ -156,8 +156,10 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
             scores["token_norms"] = norms
 
     write_json(out / "scores.json", scores)
-    write_text(out / "report.md", render(scores, fmt=fmt, source=str(pred_path),
-                                         level=cfg.ci_level))
+    # Named portably (docs/store.md §1.4): the decode artifact by key, a given file by name.
+    source = (Path(cfg.predictions).name if cfg.predictions
+              else f"decode/{decode.key[:12]}/predictions.jsonl")
+    write_text(out / "report.md", render(scores, fmt=fmt, source=source, level=cfg.ci_level))
     _figures(cfg, inputs, scores, frames, texts, gt, pred_objs, out)
     swap = scores.get("swap_test")
     return {"overall": _without_count(scores["overall"]),
@@ -246,7 +248,7 @@ def _pick_frames(frames: list[dict], per_weather: int) -> list[int]:
 
 
 def _camera_paths(ingest: Artifact) -> dict[str, Path]:
-    path = ingest.file("frames.jsonl")
-    return {row["frame_id"]: Path(row["files"]["camera"])
-            for _, row in read_jsonl(path, ("frame_id",))
-            if isinstance(row.get("files"), dict) and row["files"].get("camera")}
+    from stages.common.frames import read_frames
+
+    return {row["frame_id"]: Path(row["files"]["camera"]) for row in read_frames(ingest)
+            if row["files"].get("camera")}

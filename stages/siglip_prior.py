@@ -81,7 +81,7 @@ def dataset_val(inputs: Mapping[str, Artifact], cfg: SiglipPriorConfig):
     from stages.common.frames import fov_objects, read_frames
     from stages.vlm.siglip import preprocess
 
-    frames = [r for r in read_frames(inputs["ingest"].path) if r["split"] == "val"]
+    frames = [r for r in read_frames(inputs["ingest"]) if r["split"] == "val"]
     if not frames:
         return None
     size = cfg.vision.image_size

@@ -33,7 +33,7 @@ FRAME_CHUNK = 64  # frames per Zarr chunk: one writer (this partition) per chunk
 
 def _frames_by_seq(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, list[dict]]:
     by_seq: dict[str, list[dict]] = {}
-    for rec in read_frames(inputs["ingest"].path):
+    for rec in read_frames(inputs["ingest"]):
         if rec["split"] in cfg.splits:
             by_seq.setdefault(str(rec["seq"]), []).append(rec)
     return by_seq

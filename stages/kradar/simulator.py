@@ -89,6 +89,24 @@ def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
             "n_frames": len(truth_lines), "truth": str(truth)}
 
 
+def simulate_sequence(path: Path, geometry: str, seq: int, frames_per_sequence: int, seed: int,
+                      *, label_version: str = "v1.0", dz: float = DEFAULT_DZ_M,
+                      png_level: int = 1, frame_stride: int = 1,
+                      extra_frames: int | None = None) -> dict:
+    """Write one sequence at `path` (its folder: `path/info_label/...`) with its frames' truth in
+    `path/_sim_truth.jsonl`; the same files as `simulate_tree` writes for it (`simulate`'s
+    partitions: one per sequence, so a new sequence leaves the others' files alone)."""
+    geo = get_geometry(geometry)
+    n = frames_per_sequence if seq in PAPER_SEQUENCES or extra_frames is None else extra_frames
+    if n < 1 or frame_stride < 1:
+        raise ValueError("frames_per_sequence, extra_frames and frame_stride must be >= 1")
+    path = Path(path)
+    truth = _simulate_sequence(path, geo, conditions(seq, seed), n, seed, label_version, dz,
+                               png_level, frame_stride)
+    _write_text(path / TRUTH_FILE, "".join(json.dumps(t) + "\n" for t in truth))
+    return {"seq": seq, "n_frames": len(truth), "geometry": geo.name}
+
+
 def _simulate_sequence(path: Path, geo: Geometry, cond: Conditions, n_frames: int, seed: int,
                        label_version: str, dz: float, png_level: int,
                        frame_stride: int = 1) -> list[dict]:

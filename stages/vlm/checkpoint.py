@@ -12,9 +12,42 @@ def save_weights(captioner, out: Path) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     captioner.lm.save_pretrained(str(out / "adapter"), safe_serialization=True)
+    _portable_adapter(out / "adapter")
     save_tensors_atomic(out / "projector.safetensors", captioner.projector.state_dict())
     if captioner.encoder is not None:
         save_tensors_atomic(out / "encoder.safetensors", captioner.encoder.state_dict())
+
+
+def portable_name(path: str) -> str:
+    """A model directory named without the machine's absolute path: `<stage>/<key>/<dir>` for
+    an artifact of a store (e.g. `lm_prior/<key>/model`), else the directory's own name."""
+    parts = Path(path).parts
+    if "objects" in parts:
+        i = len(parts) - 1 - parts[::-1].index("objects")
+        if len(parts) > i + 2:
+            return "/".join(parts[i + 1:])
+    return Path(path).name
+
+
+def _portable_adapter(adapter: Path) -> None:
+    """peft writes the base model's absolute path into adapter_config.json and README.md; name
+    it portably instead (same key, same bytes in every store: docs/store.md §1.4). `decode`
+    attaches the adapter to the model it loads itself, so the name is documentation only."""
+    import json
+
+    from stages.common.jsonl import write_text
+
+    config_path = adapter / "adapter_config.json"
+    config = json.loads(config_path.read_text())
+    base = config.get("base_model_name_or_path")
+    if not base or not Path(base).is_absolute():
+        return
+    name = portable_name(base)
+    config["base_model_name_or_path"] = name
+    write_text(config_path, json.dumps(config, indent=2, sort_keys=True) + "\n")
+    readme = adapter / "README.md"
+    if readme.is_file():
+        write_text(readme, readme.read_text().replace(base, name))
 
 
 def trainable_state(captioner) -> dict:

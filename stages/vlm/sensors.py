@@ -53,7 +53,7 @@ def camera_records(ingest: Artifact, frame_ids: list[str]) -> list[dict]:
 
     found = {rec["frame_id"]: {"frame_id": rec["frame_id"],
                                "files": {"camera": rec["files"]["camera"]}}
-             for rec in read_frames(ingest.path)}
+             for rec in read_frames(ingest)}
     missing = [fid for fid in frame_ids if fid not in found]
     if missing:
         raise ValueError(f"{ingest.file('frames.jsonl')}: no camera record for frame "

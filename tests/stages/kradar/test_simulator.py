@@ -109,3 +109,17 @@ def test_fog_blinds_the_camera():
 
     assert visibility("fog") < 0.25 * visibility("normal")  # t = exp(-0.06 * 40) = 0.09
     assert visibility("normal") > 40  # a sedan at 40 m is plainly visible in clear air
+
+
+def test_one_sequence_alone_writes_the_same_files_as_in_a_tree(tmp_path):
+    """`simulate`'s partitions: a sequence simulated on its own is byte-identical to the same
+    sequence in a whole tree, so adding one leaves the others' files and keys alone."""
+    from stages.kradar.simulator import simulate_sequence
+
+    simulate_tree(tmp_path / "tree", "test", [5, 38], 2, seed=0)
+    summary = simulate_sequence(tmp_path / "alone", "test", 38, 2, seed=0)
+    assert summary == {"seq": 38, "n_frames": 2, "geometry": "test"}
+    tree = tmp_path / "tree" / "38"
+    files = sorted(p.relative_to(tree) for p in tree.rglob("*") if p.is_file())
+    assert files and all((tmp_path / "alone" / f).read_bytes() == (tree / f).read_bytes()
+                         for f in files)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,18 +28,35 @@ def _dir(base, name):
     return d
 
 
+def _partitioned(stage, module, cfg, inputs, base, roots=()):
+    """A partitioned stage run as the runner runs it: each partition into `parts/<name>/`,
+    then finalize; the Artifact view lists the partitions."""
+    out = _dir(base, stage)
+    parts = {}
+    for name in module.partitions(cfg, inputs):
+        d = _dir(out, f"parts/{name}")
+        parts[name] = (d, module.run_partition(cfg, inputs, name, d,
+                                               _dir(base, f"{stage}-scratch/{name}")))
+    outputs = module.finalize(cfg, inputs, parts, out)
+    return Artifact(stage, stage[0] * 64, out, {"outputs": outputs,
+                                                "partitions": {n: {} for n in parts}},
+                    roots=tuple(roots))
+
+
 def _simulate(base, seqs):
     cfg = SimulateConfig(geometry="test", frames_per_sequence=3, sequences=seqs, workers=1)
-    out = _dir(base, "sim")
-    return Artifact("simulate", "s" * 64, out,
-                    {"outputs": simulate.run(cfg, {}, out, _dir(base, "sim-scratch"))})
+    return _partitioned("simulate", simulate, cfg, {}, base)
 
 
 def _ingest(base, inputs, **cfg):
-    out = _dir(base, "ingest")
-    outputs = ingest.run(IngestConfig(split=cfg.pop("split", SPLIT), **cfg), inputs, out,
-                         _dir(base, "ingest-scratch"))
-    return Artifact("ingest", "i" * 64, out, {"outputs": outputs})
+    cfg = IngestConfig(split=cfg.pop("split", SPLIT), **cfg)
+    roots = [inputs["simulate"].path / "parts"] if cfg.source == "sim" else cfg.roots
+    return _partitioned("ingest", ingest, cfg, inputs, base, [Path(r) for r in roots])
+
+
+def _quarantine(ing):
+    return [json.loads(x) for n in ing.parts
+            for x in (ing.part(n) / "quarantine.jsonl").read_text().splitlines()]
 
 
 def _project(base, ing, cfg):
@@ -74,7 +92,7 @@ def test_ingest_index(pipeline_run):
     out = ing.outputs
     assert out["n_frames"] == 12 and out["n_quarantined"] == 0 and out["geometry"] == "test"
     assert out["splits"] == {"train": 6, "val": 3, "test": 3} and out["sequences"] == SEQS
-    frames = ingest.read_frames(ing.path)
+    frames = ingest.read_frames(ing)
     assert all(set(f) == FRAME_KEYS for f in frames)
     assert all(set(o) == OBJECT_KEYS for f in frames for o in f["objects"])
     f = next(f for f in frames if f["seq"] == 38)
@@ -83,12 +101,15 @@ def test_ingest_index(pipeline_run):
     radar_idx = f["indices"]["tesseract"]
     assert f["files"]["tesseract"].endswith(f"38/radar_tesseract/tesseract_{radar_idx}.mat")
     assert f["files"]["camera"].endswith(f"cam-front_{f['indices']['cam-front']}.png")
-    assert (ing.path / "quarantine.jsonl").read_text() == ""
+    assert _quarantine(ing) == []
+    # No absolute path in the artifact: files are relative to the root (docs/store.md §1.4).
+    raw = (ing.part("38") / "frames.jsonl").read_text()
+    assert str(sim.path) not in raw and '"38/radar_tesseract/tesseract_' in raw
 
 
 def _hostile_tree(base, sim):
     root = base / "hostile"
-    shutil.copytree(sim.path / "tree", root)
+    shutil.copytree(sim.path / "parts", root)
     mats = sorted(root.glob("11/radar_tesseract/*.mat"))
     data = mats[0].read_bytes()
     mats[0].write_bytes(data[: len(data) // 3])                      # truncated
@@ -115,7 +136,7 @@ def test_hostile_frames_are_quarantined_with_reasons(pipeline_run, tmp_path, cap
     root = _hostile_tree(tmp_path, sim)
     ing = _ingest(tmp_path, {}, source="kradar", roots=[str(root)], geometry="test")
     assert ing.outputs["n_quarantined"] == 7 and ing.outputs["n_frames"] == 5
-    rows = [json.loads(x) for x in (ing.path / "quarantine.jsonl").read_text().splitlines()]
+    rows = _quarantine(ing)
     reasons = " | ".join(r["reason"] for r in rows)
     for fragment in ("truncated", "not a MAT level-5 file", "no variable 'arrDREA'",
                      "expected (8, 32, 4, 15)", "is single, expected double",
@@ -198,7 +219,7 @@ def test_a_20th_sequence_changes_no_other_fingerprint(pipeline_run, tmp_path):
 def test_frame_unreadable_in_project(pipeline_run, tmp_path):
     _, sim, _ = pipeline_run
     root = tmp_path / "tree"
-    shutil.copytree(sim.path / "tree", root)
+    shutil.copytree(sim.path / "parts", root)
     mat = sorted(root.glob("38/radar_tesseract/*.mat"))[1]
     data = bytearray(mat.read_bytes())
     data[len(data) // 2: len(data) // 2 + 32] = bytes(32)  # header intact: ingest passes

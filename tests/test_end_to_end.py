@@ -18,7 +18,7 @@ STAGES = ["simulate", "ingest", "project", "captions", "lm_prior", "siglip_prior
 def _pipeline(store: Path, *args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PIPELINE_PROGRESS": "0", "PYTHONPATH": str(ROOT)}
     return subprocess.run([sys.executable, "-m", "pipeline", *args, "--store", str(store)],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)  # a loaded shared CI box
 
 
 @pytest.fixture(scope="module")

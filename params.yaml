@@ -94,6 +94,33 @@ align:
   fov_max_range_m: 80.0
   fov_max_abs_azimuth_deg: 53.0
 
+detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
+  enabled: true
+  features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4)
+  finetune_encoder: false # true: train the encoder too, at encoder_lr
+  encoder_lr: 0.0001
+  d_model: 128
+  n_queries: 24
+  layers: 3
+  heads: 4
+  ffn: 256
+  dropout: 0.0
+  epochs: 40
+  batch_size: 32
+  lr: 0.0005
+  weight_decay: 0.0001
+  warmup_frac: 0.05
+  grad_clip: 1.0
+  w_class: 1.0
+  w_l1: 5.0
+  eos_coef: 0.1
+  eval_every: 2           # epochs between val losses; the best epoch's weights are kept
+  checkpoint_every: 200
+  score_threshold: null   # null: the confidence with the best val caption F1
+  min_box_score: 0.01
+  seed: 0
+  nproc: 1
+
 lm_prior:
   enabled: true
   steps: 250

@@ -87,7 +87,8 @@ def _ingest_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
 
 
 def _score_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
-    return ("ingest", "project", "captions") + (() if cfg.score.predictions else ("decode",))
+    return (("ingest", "project", "captions") + (() if cfg.score.predictions else ("decode",))
+            + (("detect",) if cfg.detect.enabled else ()))
 
 
 def _splits(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
@@ -135,6 +136,10 @@ STAGES: tuple[StageSpec, ...] = (
               reads=lambda cfg: tuple(cfg.teacher.splits)),
     StageSpec("align", "stages.align", _with_lm_prior("ingest", "project", "teacher"),
               extra_sections=("vlm",), reads=_splits(*TRAIN_VAL)),
+    # Trains on train, selects on val, predicts val and test (score reads the test frames).
+    StageSpec("detect", "stages.detect", _always("ingest", "project", "align"),
+              enabled=lambda cfg: cfg.detect.enabled, extra_sections=("captions",),
+              reads=_splits(*SPLITS)),
     StageSpec("finetune", "stages.finetune",
               _with_lm_prior("ingest", "project", "captions", "align"), extra_sections=("vlm",),
               reads=_splits(*TRAIN_VAL)),

@@ -44,6 +44,10 @@ PAPER_VARIANTS: tuple[Variant, ...] = (
             "5ch JSON, x-attn (32 queries)"),
 )
 
+# The detection head (issue 13) is scored inside the score artifact of the captioner that shares
+# its Stage-1 encoder: (head column, the variant whose score holds it, encoder label).
+HEAD_COLUMNS = (("5ch-head", "5ch-json", "5ch"), ("66ch-head", "66ch-prose", "66ch"))
+
 # (label, scores.json key, digits, higher is better) in the order of the paper's Table I.
 ROWS = (("Class F1", "f1", 3, True), ("Precision", "precision", 3, True),
         ("Recall", "recall", 3, True), ("Range MAE (m)", "range_mae", 1, False),
@@ -196,9 +200,25 @@ def prior_columns(results: Sequence[VariantResult]) -> list[tuple[str, dict[str,
              r.scores) for (fmt, _), r in seen.items()]
 
 
+def head_results(results: Sequence[VariantResult]) -> list[VariantResult]:
+    """A column per detection head: the `head` section of its captioner's score artifact."""
+    by_name = {r.variant.name: r for r in results if r.scores is not None}
+    out = []
+    for name, source, encoder in HEAD_COLUMNS:
+        r = by_name.get(source)
+        head = (r.scores or {}).get("head") if r else None
+        if head:
+            out.append(VariantResult(
+                Variant(name, r.variant.overrides, f"set-prediction head (detect) on the "
+                        f"{encoder} Stage-1 encoder of {source}; its JSON captions"),
+                key=r.key, scores={**head, "format": "json (head)"}))
+    return out
+
+
 def render_markdown(results: Sequence[VariantResult], req: TableRequest) -> str:
     present = [r for r in results if r.scores is not None]
     priors = prior_columns(present)
+    present += head_results(present)
     heads = [f"**{r.variant.name}**" for r in present] + [f"*{label}*" for label, _ in priors]
     lines = ["# Table I — detection metrics across configurations", "",
              "Caption-as-detection metrics of each configuration's `score` artifact on its "
@@ -225,6 +245,7 @@ def render_markdown(results: Sequence[VariantResult], req: TableRequest) -> str:
                       [_fmt(r.scores["overall"].get("parse_failure_rate"), 3) for r in present]
                       + ["—"] * len(priors)) + " |", ""]
         lines += _weather_table(present, priors)
+        lines += gap_table(present)
         lines += ["## Configurations", ""]
         for r in present:
             swap = r.scores.get("swap_test") or {}
@@ -267,6 +288,60 @@ def _weather_table(present, priors) -> list[str]:
     return [*lines, ""]
 
 
+def _gap_rows(present) -> list[dict]:
+    by_name = {r.variant.name: r for r in present}
+    rows = []
+    for name, source, encoder in HEAD_COLUMNS:
+        h, v = by_name.get(name), by_name.get(source)
+        if h is None or v is None:
+            continue
+        head, probes = h.scores, h.scores.get("encoder_probes", {})
+        vs = head.get("vs_model") or {}
+        rows.append({"encoder": encoder, "head": name, "captioner": source,
+                     "probe_count_rmse": probes.get("probe_count_rmse"),
+                     "probe_count_rmse_mean_baseline": probes.get("probe_count_rmse_mean_baseline"),
+                     "probe_bus_truck_acc": probes.get("probe_bus_truck_acc"),
+                     "head_count_rmse": head.get("counting", {}).get("count_rmse"),
+                     "vlm_count_rmse": head.get("model_counting", {}).get("count_rmse"),
+                     "head_bus_truck_acc": head.get("counting", {}).get("bus_truck_acc"),
+                     "vlm_bus_truck_acc": head.get("model_counting", {}).get("bus_truck_acc"),
+                     **{f"{who}_{k}": src["overall"].get(k) for who, src in
+                        (("head", head), ("vlm", v.scores))
+                        for k in ("f1", "range_mae", "azimuth_mae")},
+                     "f1_head_minus_vlm": vs.get("diff"), "f1_head_minus_vlm_ci": vs.get("ci"),
+                     "ap_bev": (head.get("bev_ap") or {}).get("overall", {})})
+    return rows
+
+
+def gap_table(present) -> list[str]:
+    """The encoder–VLM utilisation gap (paper Fig. 5): for one Stage-1 encoder, what linear
+    probes read from it, what the detection head reads from it and what the VLM says."""
+    rows = _gap_rows(present)
+    if not rows:
+        return []
+    lines = ["## Utilisation gap: probes, head and VLM on the same Stage-1 encoder", "",
+             "Probes: ridge on pooled encoder features, fitted on train, scored on val "
+             "(`align`). Head and VLM: the scored frames. Count = objects in the FOV (the "
+             "caption's stated count); bus/truck = a truck in the FOV / in the caption.", "",
+             "| Encoder | probe count RMSE (mean baseline) | head count RMSE | VLM count RMSE | "
+             "probe bus/truck acc | head | VLM | head F1 | VLM F1 | F1 head − VLM (paired CI) "
+             "| head range MAE (m) | VLM | head az. MAE (°) | VLM | head BEV AP Sedan@0.3 |",
+             "|---" * 15 + "|"]
+    for r in rows:
+        ci = r["f1_head_minus_vlm_ci"] or [None, None]
+        lines.append(
+            f"| {r['encoder']} | {_fmt(r['probe_count_rmse'], 2)} "
+            f"({_fmt(r['probe_count_rmse_mean_baseline'], 2)}) | {_fmt(r['head_count_rmse'], 2)} "
+            f"| {_fmt(r['vlm_count_rmse'], 2)} | {_fmt(r['probe_bus_truck_acc'], 3)} | "
+            f"{_fmt(r['head_bus_truck_acc'], 3)} | {_fmt(r['vlm_bus_truck_acc'], 3)} | "
+            f"{_fmt(r['head_f1'], 3)} | {_fmt(r['vlm_f1'], 3)} | "
+            f"{_fmt(r['f1_head_minus_vlm'], 3)} ({_fmt(ci[0], 3)} to {_fmt(ci[1], 3)}) | "
+            f"{_fmt(r['head_range_mae'], 1)} | {_fmt(r['vlm_range_mae'], 1)} | "
+            f"{_fmt(r['head_azimuth_mae'], 1)} | {_fmt(r['vlm_azimuth_mae'], 1)} | "
+            f"{_fmt(r['ap_bev'].get('Sedan@0.3'), 3)} |")
+    return [*lines, ""]
+
+
 def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) -> list[Path]:
     """table1.md, table1.json and (with any variant present) table1_weather.png in out_dir."""
     from stages.common.jsonl import write_json, write_text
@@ -277,6 +352,7 @@ def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) ->
     write_text(written[0], render_markdown(results, req))
     present = [r for r in results if r.scores is not None]
     priors = prior_columns(present)
+    heads = head_results(present)
     write_json(written[1], {
         "variants": [{"name": r.variant.name, "overrides": list(r.variant.overrides),
                       "state": r.state, "score_key": r.key, "error": r.error,
@@ -284,6 +360,10 @@ def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) ->
                       "overall": None if r.scores is None else r.scores["overall"],
                       "per_weather": None if r.scores is None else r.scores.get("per_weather")}
                      for r in results],
+        "heads": [{"name": r.variant.name, "score_key": r.key, "overall": r.scores["overall"],
+                   "per_weather": r.scores.get("per_weather"),
+                   "bev_ap": r.scores.get("bev_ap")} for r in heads],
+        "utilisation_gap": _gap_rows([*present, *heads]),
         "priors": [{"label": label, "definition": s.get("prior_definition"),
                     "overall": s["baselines"]["prior"],
                     "per_weather": s.get("baselines_per_weather", {}).get("prior")}

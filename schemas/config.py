@@ -9,6 +9,7 @@ from .align import AlignConfig
 from .base import Section
 from .captions import CaptionsConfig
 from .decode import DecodeConfig
+from .detect import DetectConfig
 from .finetune import FinetuneConfig
 from .ingest import IngestConfig
 from .lm_prior import LmPriorConfig
@@ -30,6 +31,7 @@ class PipelineConfig(Section):
     siglip_prior: SiglipPriorConfig = Field(default_factory=SiglipPriorConfig)
     teacher: TeacherConfig = Field(default_factory=TeacherConfig)
     align: AlignConfig = Field(default_factory=AlignConfig)
+    detect: DetectConfig = Field(default_factory=DetectConfig)
     lm_prior: LmPriorConfig = Field(default_factory=LmPriorConfig)
     finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
     decode: DecodeConfig = Field(default_factory=DecodeConfig)

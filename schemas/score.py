@@ -28,3 +28,4 @@ class ScoreOutputs(Outputs):
     swap_changed_fraction: dict[str, float] | None = None
     prior_caption: str | None = None        # the prior baseline's caption (decision 0049)
     train_empty_rate: float | None = None   # share of train frames with an empty caption
+    head: dict[str, float | None] | None = None  # the detect head's caption metrics (issue 13)

@@ -145,6 +145,8 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
                           json_count=bool(cap_art.outputs.get("json_count", True)))
     scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior.caption, cfg)
     scores["prior_definition"] = prior.as_json()
+    if "detect" in inputs:  # the set-prediction head on the same frames (issue 13)
+        scores["head"] = _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art)
     if decode is not None:
         swap = _swap_test(decode, preds, gt, frames, fmt, top_k)
         if swap:
@@ -159,7 +161,12 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     # Named portably (docs/store.md §1.4): the decode artifact by key, a given file by name.
     source = (Path(cfg.predictions).name if cfg.predictions
               else f"decode/{decode.key[:12]}/predictions.jsonl")
-    write_text(out / "report.md", render(scores, fmt=fmt, source=source, level=cfg.ci_level))
+    report = render(scores, fmt=fmt, source=source, level=cfg.ci_level)
+    if "head" in scores:
+        from stages.detection.scoring import report_section
+
+        report += report_section(scores["head"])
+    write_text(out / "report.md", report)
     _figures(cfg, inputs, scores, frames, texts, gt, pred_objs, out)
     swap = scores.get("swap_test")
     return {"overall": _without_count(scores["overall"]),
@@ -167,7 +174,22 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
             "format": fmt, "n_frames": len(frames), "parse_status": scores["parse_status"],
             "prior_caption": prior.caption, "train_empty_rate": prior.train_empty_rate,
             "swap_changed_fraction": None if swap is None else
-            {kind: swap[f"changed_fraction_{kind}"] for kind in ("zeros", "noise")}}
+            {kind: swap[f"changed_fraction_{kind}"] for kind in ("zeros", "noise")},
+            "head": _without_count(scores["head"]["overall"]) if "head" in scores else None}
+
+
+def _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art) -> dict:
+    """scores.json's `head`: caption metrics, paired differences and BEV AP of `detect`."""
+    from stages.common.frames import read_frames
+    from stages.detection.scoring import score_head
+
+    objects = {r["frame_id"]: r.get("objects", []) for r in read_frames(inputs["ingest"])}
+    prior_json = prior_caption(captions, "json",
+                               json_count=bool(cap_art.outputs.get("json_count", True))).caption
+    probes = {k: v for k, v in inputs["detect"].outputs.get("metrics", {}).items()
+              if k.startswith("probe_")}
+    return score_head(inputs["detect"].path, probes, captions, frames, objects, texts, fmt,
+                      prior_json, top_k, cfg.bootstrap, cfg.seed, cfg.ci_level)
 
 
 def _without_count(m: dict) -> dict:

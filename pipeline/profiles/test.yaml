@@ -33,6 +33,15 @@ align:
   epochs: 1
   batch_size: 4
 
+detect:
+  epochs: 2
+  batch_size: 4
+  d_model: 32
+  ffn: 64
+  layers: 1
+  n_queries: 8
+  eval_every: 1
+
 finetune:
   epochs: 1
   batch_size: 4

@@ -38,7 +38,10 @@ LEGIT: dict[str, set[int]] = {
     "finetune.length_group": {0},         # 0: plain shuffle
     "score.bootstrap": {0},               # 0: no confidence intervals
     "score.qualitative_per_weather": {0},  # 0: no qualitative figure rows
-    "ingest.dz_m": {0, -1},               # radar height above LiDAR in m: DPFT uses 0; below is < 0
+    "ingest.dz_m": {0, -1},
+    "detect.dropout": {0},                # 0: no dropout
+    "detect.score_threshold": {0},        # 0: every detection makes the caption
+    "detect.min_box_score": {0},          # 0: every query goes to boxes.jsonl               # radar height above LiDAR in m: DPFT uses 0; below is < 0
 }
 
 

@@ -1,0 +1,73 @@
+"""The detection head's val figures and wall time for a few configurations (decision 0190).
+
+Runs `stages.detect.run` on the ingest / project / align artifacts a store's refs point to
+(after `pipeline run --until align`), once per configuration, and prints one JSON line each:
+seconds, val loss, val caption F1, range and azimuth MAE on matched objects, val BEV AP. Only the
+val split decides; the test split is never looked at here.
+
+Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--grid NAME]
+  --grid features   map / tokens / pyramid at the demo defaults
+  --grid epochs     20 / 40 / 80 epochs
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+GRIDS = {"features": [{"features": f} for f in ("map", "tokens", "pyramid")],
+         "epochs": [{"epochs": e} for e in (20, 40, 80)],
+         "finetune": [{"finetune_encoder": False}, {"finetune_encoder": True, "epochs": 6}]}
+
+
+def artifacts(store_dir: Path) -> dict:
+    from artifacts.store import Store
+
+    store = Store(store_dir)
+    out = {}
+    for stage in ("ingest", "project", "align"):
+        ref = json.loads((store_dir / "refs" / f"{stage}.json").read_text())
+        out[stage] = store.load(stage, ref["key"])
+    return out
+
+
+def main() -> None:
+    import yaml
+
+    from schemas.captions import CaptionsConfig
+    from schemas.detect import DetectConfig
+    from stages import detect
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--store", type=Path, required=True)
+    ap.add_argument("-s", action="append", default=[], help="detect.KEY=VALUE for every run")
+    ap.add_argument("--grid", choices=sorted(GRIDS), default=None)
+    args = ap.parse_args()
+    base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
+    arts = artifacts(args.store)
+    rows = []
+    for extra in GRIDS[args.grid] if args.grid else [{}]:
+        cfg = DetectConfig(**{**base, **extra})
+        with tempfile.TemporaryDirectory() as tmp:
+            out, scratch = Path(tmp, "out"), Path(tmp, "scratch")
+            out.mkdir()
+            scratch.mkdir()
+            t0 = time.perf_counter()
+            res = detect.run(cfg, arts, out, scratch, captions=CaptionsConfig())
+            seconds = time.perf_counter() - t0
+        row = {"config": {**base, **extra}, "seconds": round(seconds, 1),
+               "best_epoch": res["best_epoch"], "threshold": res["score_threshold"],
+               **{k: (round(v, 4) if isinstance(v, float) else v)
+                  for k, v in res["metrics"].items() if k.startswith("val_")}}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()

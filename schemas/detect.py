@@ -1,0 +1,56 @@
+"""`detect` stage: a DETR-style set-prediction head on the Stage-1 radar encoder (issue 13)."""
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from .base import BatchSize, Decay, Epochs, Fraction, LearningRate, Outputs, Procs, Section, \
+    Seed, Steps
+
+Width = Annotated[int, Field(ge=8, le=65_536)]      # channels of a layer
+Small = Annotated[int, Field(ge=1, le=1024)]        # queries, layers, heads
+Weight = Annotated[float, Field(gt=0, le=1000)]     # loss weights
+
+
+class DetectConfig(Section):
+    enabled: bool = True
+    # Memory the head attends to: map = layer4 cells before pooling; tokens = the pooled radar
+    # tokens the VLM sees (before the projector); pyramid = layer2 + layer3 + layer4 cells.
+    # Chosen on the val split (decision 0190).
+    features: Literal["map", "tokens", "pyramid"] = "pyramid"
+    finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
+    encoder_lr: LearningRate = 1e-4
+    d_model: Width = 128
+    n_queries: Small = 24                # at most this many objects per frame
+    layers: Small = 3
+    heads: Small = 4
+    ffn: Width = 256
+    dropout: float = Field(0.0, ge=0, lt=1)
+    epochs: Epochs = 40
+    batch_size: BatchSize = 32           # global batch (split over nproc ranks)
+    lr: LearningRate = 5e-4
+    weight_decay: Decay = 1e-4
+    warmup_frac: Fraction = 0.05
+    grad_clip: Weight = 1.0
+    w_class: Weight = 1.0                # class term of the matching cost and the loss
+    w_l1: Weight = 5.0                   # L1 term (normalised box numbers)
+    eos_coef: float = Field(0.1, gt=0, le=1)  # weight of the "no object" class in the loss
+    eval_every: Epochs = 2               # epochs between val losses; the best epoch is kept
+    checkpoint_every: Steps = 200        # steps; a killed run resumes from the last one
+    score_threshold: float | None = Field(None, ge=0, le=1)  # None: best caption F1 on val
+    min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
+    seed: Seed = 0
+    nproc: Procs = 1                     # > 1: data-parallel under torchrun (gloo on CPU)
+
+
+class DetectOutputs(Outputs):
+    format: str = "json"
+    features: str
+    n_memory_cells: list[int]
+    score_threshold: float
+    best_epoch: int
+    steps: int
+    trainable_params: int
+    metrics: dict[str, float | None]   # val figures the choices were made on
+    val_losses: list[float] = []

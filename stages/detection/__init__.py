@@ -1,0 +1,1 @@
+"""Detection: BEV boxes, rotated overlap and average precision (K-RADAR's way of scoring)."""

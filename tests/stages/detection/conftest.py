@@ -1,0 +1,19 @@
+"""Fixtures of the detection tests (the artifacts are built in detect_fixture.py)."""
+from __future__ import annotations
+
+import pytest
+
+from detect_fixture import build_detect_fixture
+
+
+@pytest.fixture(autouse=True)
+def _quiet_and_single_threaded(monkeypatch):
+    import torch
+
+    monkeypatch.setenv("PIPELINE_PROGRESS", "0")
+    torch.set_num_threads(1)
+
+
+@pytest.fixture
+def detect_small(tmp_path) -> dict[str, Artifact]:
+    return build_detect_fixture(tmp_path / "store")

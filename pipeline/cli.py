@@ -97,8 +97,14 @@ def run(
     table, loaded, st, plans = _load(config, set_, store)
     graph = enabled_stages(loaded.config, table)
     to_run, needed = select(graph, until=until, only=only, from_=from_)
-    runner = Runner(st, loaded.config, table, plans, remote=_remote(remote, loaded),
-                    force=force, debug=debug)
+    rem = _remote(remote, loaded)
+    if rem is not None:  # a stage restored from the remote needs none of its inputs
+        from .share import needed_with_remote
+
+        needed = needed_with_remote(needed, graph, [until] if until else to_run,
+                                    {n: p.key for n, p in plans.items()}, st, rem,
+                                    force=to_run if force else ())
+    runner = Runner(st, loaded.config, table, plans, remote=rem, force=force, debug=debug)
     try:
         runner.run(to_run, needed)
     finally:
@@ -186,62 +192,86 @@ def parse_duration(text: str) -> float:
 def gc(older_than: Annotated[str, typer.Option(
            help="Only remove unreferenced artifacts older than this (e.g. 7d, 12h, 0s).")] = "7d",
        dry_run: Annotated[bool, typer.Option(help="List what would be removed.")] = False,
-       store: StoreOpt = None, json_: JsonOpt = False) -> None:
+       store: StoreOpt = None, json_: JsonOpt = False,
+       remote: Annotated[Optional[str], typer.Option(
+           "--remote", help="Collect the remote at this URL instead of the local store: what no "
+                            "ref of the remote reaches. A dry run unless --yes.")] = None,
+       yes: Annotated[bool, typer.Option("--yes", help="With --remote: really remove.")] = False,
+       ) -> None:
     """Remove artifacts no ref reaches (past the cutoff) and debris of dead writers."""
-    removed = _store(store).gc(parse_duration(older_than), dry_run=dry_run)
+    if remote is not None:
+        from artifacts.remote import Remote
+
+        dry_run = dry_run or not yes
+        removed = Remote(remote).gc(parse_duration(older_than), dry_run=dry_run)
+    else:
+        removed = _store(store).gc(parse_duration(older_than), dry_run=dry_run)
     if json_:
         print(json.dumps({"dry_run": dry_run, "removed": removed}))
         return
     verb = "would remove" if dry_run else "removed"
     for r in removed:
         print(f"{verb} {r['kind']} {r['path']} ({r['reason']})")
-    print(f"{len(removed)} entries {verb}")
+    print(f"{len(removed)} entries {verb}"
+          + (" (a dry run: add --yes to remove them)" if remote is not None and dry_run else ""))
+
+
+OnlyOpt = Annotated[Optional[list[str]], typer.Option(
+    "--only", help="Only these stages (repeatable or comma-separated: --only project,teacher).")]
+PartsOpt = Annotated[Optional[list[str]], typer.Option(
+    "--partitions", help="Only these partitions (sequences) of partitioned stages, e.g. "
+                         "--partitions 38,39; the artifact itself is not committed.")]
+JobsOpt = Annotated[Optional[int], typer.Option(
+    "--jobs", min=1, help="Concurrent transfers (default: $PIPELINE_REMOTE_JOBS, else 16).")]
+
+
+def _need_remote(url: str | None, loaded: Any, jobs: int | None = None):  # noqa: ANN202
+    rem = _remote(url, loaded)
+    if rem is None:
+        raise PipelineError("no remote: pass --remote URL or set $PIPELINE_REMOTE")
+    if jobs:
+        rem.jobs = jobs
+    return rem
 
 
 @app.command()
 @_errors
 def push(remote: RemoteOpt = None, store: StoreOpt = None,
-         config: ConfigOpt = None, set_: SetOpt = None) -> None:
-    """Upload the current artifact of every stage (and its partitions), digest-verified."""
+         config: ConfigOpt = None, set_: SetOpt = None, only: OnlyOpt = None,
+         partitions: PartsOpt = None, jobs: JobsOpt = None, json_: JsonOpt = False) -> None:
+    """Upload the current artifact of every stage (and its partitions), digest-verified: only
+    the files the remote lacks (one listing per stage), concurrently, the manifest last."""
     from .config import load_config
     from .registry import load_table
+    from .share import push as do_push, split_names
 
-    table = load_table()
-    loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
-    rem = _remote(remote, loaded)
-    if rem is None:
-        raise PipelineError("no remote: pass --remote URL or set $PIPELINE_REMOTE")
-    st = _store(store)
-    refs = st.refs()
-    if not refs:
-        raise PipelineError(f"nothing to push: the store {st.root} has no committed stages")
-    for stage, ref in refs.items():
-        if not st.has(stage, ref["key"]):
-            print(f"  {stage:<10} skipped  {ref['key'][:12]} (not in the local store)")
-            continue
-        n = rem.push(st, stage, ref["key"])
-        what = "present" if n["skipped"] else f"pushed   ({n['files']} files)"
-        print(f"  {stage:<10} {ref['key'][:12]} {what}", file=sys.stderr)
+    loaded = None
+    if not (remote or os.environ.get("PIPELINE_REMOTE")):  # else the config is not needed
+        table = load_table()
+        loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
+    rem = _need_remote(remote, loaded, jobs)
+    report = do_push(_store(store), rem, split_names(only), split_names(partitions),
+                     echo=lambda line: print(line, file=sys.stderr, flush=True))
+    if json_:
+        print(json.dumps(report))
 
 
 @app.command()
 @_errors
 def pull(remote: RemoteOpt = None, store: StoreOpt = None,
-         config: ConfigOpt = None, set_: SetOpt = None) -> None:
-    """Download every stage's artifact for the config from the remote, digest-verified."""
+         config: ConfigOpt = None, set_: SetOpt = None, only: OnlyOpt = None,
+         partitions: PartsOpt = None, jobs: JobsOpt = None, json_: JsonOpt = False) -> None:
+    """Download every stage's artifact for the config from the remote (or only some stages or
+    partitions), every file digest-verified before it is kept."""
+    from .share import pull as do_pull, split_names
+
     _table, loaded, st, plans = _load(config, set_, store)
-    rem = _remote(remote, loaded)
-    if rem is None:
-        raise PipelineError("no remote: pass --remote URL or set $PIPELINE_REMOTE")
-    for name, p in plans.items():
-        if st.has(name, p.key):
-            state = "present"
-        elif rem.has(name, p.key):
-            rem.pull(st, name, p.key)
-            state = "pulled"
-        else:
-            state = "not on remote"
-        print(f"  {name:<10} {p.key[:12]} {state}", file=sys.stderr)
+    rem = _need_remote(remote, loaded, jobs)
+    report = do_pull(st, rem, {n: p.key for n, p in plans.items()}, split_names(only),
+                     split_names(partitions),
+                     echo=lambda line: print(line, file=sys.stderr, flush=True))
+    if json_:
+        print(json.dumps(report))
 
 
 @app.command()

@@ -35,6 +35,12 @@ def pushed(tmp_path):
     return fresh, remote_dir, key, pkey
 
 
+def _body(remote_dir: Path, store: Store, key: str, rel: str = "stats.json") -> Path:
+    """Where the remote keeps the body of artifact file `rel` (named by its digest)."""
+    digest = store.manifest("p", key)["files"][rel]["digest"]
+    return remote_dir / "files" / "p" / digest.partition(":")[2]
+
+
 def _writable(p: Path) -> None:
     for root, dirs, files in os.walk(p):
         for f in files:
@@ -43,12 +49,13 @@ def _writable(p: Path) -> None:
 
 def test_pull_roundtrip_and_corrupt_object_rejected(pushed):
     fresh, remote_dir, key, pkey = pushed
+    body = _body(remote_dir, Store(fresh.root.parent / "local"), key)
     _writable(remote_dir)
-    (remote_dir / "objects" / "p" / key / "stats.json").write_text('{"x": 2}')
+    body.write_text('{"x": 2}')
     with pytest.raises(CorruptRemoteError, match="stats.json.*does not match"):
         Remote(f"file://{remote_dir}").pull(fresh, "p", key)
     assert not fresh.has("p", key)
-    (remote_dir / "objects" / "p" / key / "stats.json").write_text('{"x": 1}')
+    body.write_text('{"x": 1}')
     # The verified partition from the rejected attempt is kept; only the artifact is re-fetched.
     assert Remote(f"file://{remote_dir}").pull(fresh, "p", key) == {"cached": 1, "restored": 0}
     assert fresh.load("p", key).part("seq1").joinpath("v.bin").read_bytes() == b"partition"
@@ -85,7 +92,7 @@ def test_partition_name_escape_rejected(pushed):
 
 def test_symlinks_on_the_remote_are_rejected(pushed, tmp_path):
     fresh, remote_dir, key, _ = pushed
-    target = remote_dir / "objects" / "p" / key / "stats.json"
+    target = _body(remote_dir, Store(fresh.root.parent / "local"), key)
     _writable(remote_dir)
     secret = tmp_path / "secret.txt"
     secret.write_text('{"x": 1}')  # same bytes: only the symlink check can stop it
@@ -120,3 +127,126 @@ def test_push_refuses_a_corrupt_local_artifact(pushed, tmp_path):
     with pytest.raises(Exception, match="corrupt"):
         Remote(str(remote_dir)).push(local, "p", key)
     assert not (remote_dir / "objects" / "p" / key / "manifest.json").exists()
+
+
+# -- partial transfers, resume, no-op cost, gc (in process, directory remote) ---------------
+def _store_with_parts(root: Path, n_parts: int = 3, n_files: int = 5, salt: str = "") -> tuple[Store, str]:
+    """A committed partitioned artifact `p/<key>` with a ref; `salt` changes the bytes only."""
+    store = Store(root)
+    key = "a" * 64
+    parts = {}
+    for i in range(n_parts):
+        pkey = f"{i:x}" * 64 if i < 16 else None
+        st = store.staging("p", pkey)
+        for j in range(n_files):
+            (st.out / "z.zarr" / "c").mkdir(parents=True, exist_ok=True)
+            (st.out / "z.zarr" / "c" / str(j)).write_bytes(f"{i}/{j}{salt}".encode())
+        (st.out / "same.txt").write_text("identical in every partition")
+        store.commit_partition(st, f"s{i}", {"fingerprint": str(i)}, {"i": i})
+        parts[f"s{i}"] = pkey
+    st = store.staging("p", key)
+    store.link_partitions(st, parts)
+    (st.out / "stats.json").write_text('{"n": %d}' % n_parts)
+    store.commit(st, recipe={"inputs": {}}, code_modules={}, outputs={}, seconds=0,
+                 partitions=parts)
+    store.write_ref("p", key, {}, {})
+    return store, key
+
+
+class Counting:
+    """Counts the remote filesystem calls a Remote makes."""
+
+    def __init__(self, remote: Remote) -> None:
+        self.calls: dict[str, int] = {}
+        fs = remote.fs
+        for name in ("exists", "find", "cat_file", "pipe_file", "put_file", "info", "ls"):
+            orig = getattr(fs, name)
+
+            def wrapped(*a, _orig=orig, _name=name, **k):  # noqa: ANN002, ANN003, ANN202
+                self.calls[_name] = self.calls.get(_name, 0) + 1
+                return _orig(*a, **k)
+            setattr(remote.fs, name, wrapped)
+
+    def reset(self) -> None:
+        self.calls.clear()
+
+
+def test_partial_push_and_pull_of_chosen_partitions(tmp_path):
+    store, key = _store_with_parts(tmp_path / "a")
+    remote = Remote(str(tmp_path / "remote"))
+    n = remote.push(store, "p", key, partitions=["s1"])
+    assert n["files"] == 6 and not remote.has("p", key)  # no artifact manifest: it is partial
+    pkeys = {name: e["key"] for name, e in store.manifest("p", key)["partitions"].items()}
+    assert remote.has_partition("p", pkeys["s1"]) and not remote.has_partition("p", pkeys["s0"])
+    with pytest.raises(Exception, match="no partition 's9'"):
+        remote.push(store, "p", key, partitions=["s9"])
+    assert remote.push(store, "p", key)["files"] == 1 + 2 * 5 + 0  # stats.json + s0, s2 chunks
+    fresh = Store(tmp_path / "fresh")
+    assert remote.pull(fresh, "p", key, partitions=["s2"]) == {"cached": 0, "restored": 1}
+    assert not fresh.has("p", key) and fresh.has_partition("p", pkeys["s2"])
+    assert remote.pull(fresh, "p", key) == {"cached": 1, "restored": 2}
+    assert fresh.verify()["ok"] and fresh.manifest("p", key) == store.manifest("p", key)
+
+
+def test_noop_push_costs_no_request_per_file(tmp_path):
+    store, key = _store_with_parts(tmp_path / "a", n_parts=4, n_files=50)
+    remote = Remote(str(tmp_path / "remote"))
+    counter = Counting(remote)
+    remote.push(store, "p", key)
+    assert counter.calls.get("find") == 2 and "exists" in counter.calls  # bodies, partitions
+    counter.reset()
+    assert remote.push(store, "p", key) == {"files": 0, "bytes": 0, "skipped": 1}
+    assert counter.calls.get("exists") == 1 and sum(counter.calls.values()) <= 2  # exists -> info
+
+
+def test_interrupted_push_resumes_without_resending(tmp_path, monkeypatch):
+    store, key = _store_with_parts(tmp_path / "a", n_parts=4, n_files=50)
+    remote = Remote(str(tmp_path / "remote"), jobs=4)
+    sent = []
+    real = Remote._send
+
+    def flaky(self, stage, up):  # noqa: ANN001, ANN202
+        if len(sent) >= 60:
+            raise OSError("connection reset")
+        real(self, stage, up)
+        sent.append(up.digest)
+    monkeypatch.setattr(Remote, "_send", flaky)
+    with pytest.raises(Exception, match="connection reset"):
+        remote.push(store, "p", key)
+    assert not remote.has("p", key)  # the manifest goes last
+    landed = len(list((tmp_path / "remote" / "files" / "p").iterdir()))
+    monkeypatch.setattr(Remote, "_send", real)
+    again = Remote(str(tmp_path / "remote"))
+    total = 4 * 50 + 1 + 1  # distinct bodies: chunks, stats.json, the shared same.txt
+    assert again.push(store, "p", key)["files"] == total - landed
+    fresh = Store(tmp_path / "fresh")
+    again.pull(fresh, "p", key)
+    assert fresh.verify()["ok"]
+
+
+def test_gc_remote_keeps_what_refs_reach_and_honours_the_cutoff(tmp_path):
+    store, key = _store_with_parts(tmp_path / "a", n_parts=2, n_files=2)
+    url = str(tmp_path / "remote")
+    remote = Remote(url)
+    remote.push(store, "p", key)
+    remote.write_ref("p", key)
+    other, okey = _store_with_parts(tmp_path / "b", n_parts=2, n_files=2, salt="x")
+    # Another artifact of the same stage that no ref names (its key differs from `key`).
+    m = other.manifest("p", okey)
+    st = other.staging("p", "b" * 64)
+    other.link_partitions(st, {n: e["key"] for n, e in m["partitions"].items()})
+    (st.out / "stats.json").write_text('{"other": 1}')
+    other.commit(st, recipe={}, code_modules={}, outputs={}, seconds=0,
+                 partitions={n: e["key"] for n, e in m["partitions"].items()})
+    Remote(url).push(other, "p", "b" * 64)
+    assert Remote(url).gc(3600, dry_run=False) == []  # everything is younger than an hour
+    dry = Remote(url).gc(0, dry_run=True)
+    assert {r["kind"] for r in dry} == {"artifact", "file"}
+    assert {r["path"] for r in dry if r["kind"] == "artifact"} == {"objects/p/" + "b" * 64}
+    assert Remote(url).has("p", "b" * 64)  # a dry run removes nothing
+    assert Remote(url).gc(0, dry_run=False) == dry
+    assert not Remote(url).has("p", "b" * 64) and Remote(url).has("p", key)
+    fresh = Store(tmp_path / "fresh")
+    Remote(url).pull(fresh, "p", key)
+    assert fresh.verify()["ok"]
+    assert Remote(url).gc(0, dry_run=True) == []

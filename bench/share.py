@@ -112,6 +112,14 @@ def timed(cmd: list[str], env: dict[str, str], cwd: Path) -> float:
     return seconds
 
 
+class Timings(dict):
+    """Seconds per step, each echoed to stderr as it is measured (a slow run shows progress)."""
+
+    def __setitem__(self, key: str, value: float) -> None:
+        print(f"  {key:<22} {value:8.2f} s", file=sys.stderr, flush=True)
+        super().__setitem__(key, value)
+
+
 def files_under(root: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.is_file())
 
@@ -148,7 +156,10 @@ def run(work: Path, endpoint: str, args: argparse.Namespace):  # noqa: ANN201, P
     creds = {"AWS_ACCESS_KEY_ID": "bench", "AWS_SECRET_ACCESS_KEY": "bench-secret",
              "AWS_DEFAULT_REGION": "us-east-1"}
     os.environ.update(creds)
-    fs = s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint})
+    # moto assembles a multipart upload in Python: on a busy machine completing 1 GB can outlast
+    # botocore's 60 s read timeout, and a retried completion breaks moto. Every tool gets 900 s.
+    slow = {"read_timeout": 900, "retries": {"max_attempts": 1}}
+    fs = s3fs.S3FileSystem(client_kwargs={"endpoint_url": endpoint}, config_kwargs=slow)
     fs.mkdir("bench")
 
     # -- the pipeline's store (not timed) -----------------------------------------------------
@@ -165,7 +176,8 @@ def run(work: Path, endpoint: str, args: argparse.Namespace):  # noqa: ANN201, P
     env = {**os.environ, **creds, "PYTHONPATH": f"{proj}{os.pathsep}{REPO}",
            "PIPELINE_STAGES": "sharefx.table:TABLE", "PIPELINE_STORE": str(store),
            "PIPELINE_PROGRESS": "0", "PIPELINE_REMOTE_JOBS": str(args.jobs),
-           "PIPELINE_REMOTE_OPTIONS": json.dumps({"client_kwargs": {"endpoint_url": endpoint}})}
+           "PIPELINE_REMOTE_OPTIONS": json.dumps({"client_kwargs": {"endpoint_url": endpoint},
+                                                  "config_kwargs": slow})}
     pipeline = [sys.executable, "-m", "pipeline"]
     print(f"building the store: {args.small} x {args.small_kb} KiB + {args.big_mb} MiB ...",
           file=sys.stderr, flush=True)
@@ -187,10 +199,11 @@ def run(work: Path, endpoint: str, args: argparse.Namespace):  # noqa: ANN201, P
     for cmd in (["git", "init", "-q"], ["dvc", "init", "-q"],
                 ["dvc", "remote", "add", "-d", "bench", "s3://bench/dvc"],
                 ["dvc", "remote", "modify", "bench", "endpointurl", endpoint],
+                ["dvc", "remote", "modify", "bench", "read_timeout", "900"],
                 ["dvc", "add", "-q", "small", "big.bin"]):
         timed(cmd, denv, dvc)
 
-    t: dict[str, float] = {}
+    t = Timings()
     remote = "s3://bench/pipeline"
     print("pushing ...", file=sys.stderr, flush=True)
     # -- push -----------------------------------------------------------------------------------

@@ -5,7 +5,7 @@ remote, without computing anything unless asked.
     p = api.Pipeline("test")                       # a profile, a YAML file; overrides=[...]
     p.artifact("project").outputs                  # the current manifest, its path or remote
     ds = p.open_zarr("project", "38")              # xarray.Dataset, lazy (dask), dims + coords
-    p.read_json("score", "scores.json"); p.read_jsonl("ingest", "frames.jsonl")
+    p.read_json("score", "scores.json"); p.read_jsonl("ingest", "parts/38/frames.jsonl")
 
 The module-level functions (`api.open_zarr("project", "38", config="test")`) do the same. An
 artifact absent from the local store is read from the remote (`remote=`, $PIPELINE_REMOTE, or

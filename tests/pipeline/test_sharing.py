@@ -189,8 +189,8 @@ def test_notebook_reads_a_pushed_run_from_the_remote(tmp_path, s3_env):
     assert set(ds.coords) >= {"frame_id", "channel", "range_m", "azimuth_deg"}
     assert ds.load().identical(local)
     assert api.read_json("project", "stats.json", config="test", store=store, remote=url)["channel"]
-    frames = nb.read_jsonl("ingest", "frames.jsonl")
-    assert sum(f["seq"] == 38 for f in frames) == ds.sizes["frame"]
+    frames = nb.read_jsonl("ingest", "parts/38/frames.jsonl")
+    assert [f["seq"] for f in frames] == [38] * ds.sizes["frame"]
     assert not (store / "objects").exists() and not (store / "partitions").exists()  # no pull
     with pytest.raises(api.ArtifactMissing, match=r"pipeline run --until captions -c test"):
         nb.artifact("captions")

@@ -29,6 +29,7 @@ class AlignOutputs(Outputs):
     # probe_count_rmse_mean_baseline, probe_bus_truck_acc, token_norm_projector,
     # token_norm_embedding (null without a VLM directory), and a few more
     metrics: dict[str, float | None]
+    excluded_frames: dict[str, int] = {}   # per split: masked for unreadable radar/camera data
     channels: int
     n_tokens: int
     hidden_size: int

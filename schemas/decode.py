@@ -16,6 +16,7 @@ class DecodeConfig(Section):
 class DecodeOutputs(Outputs):
     format: str
     n_frames: int
+    no_input_frames: int = 0            # test frames without readable sensor data: empty text
     token_norm_projector: float = 0.0   # mean L2 norm of the projected radar tokens (test split)
     token_norm_embedding: float = 0.0   # mean L2 norm of the VLM's input-embedding rows
     files: list[str] = []

@@ -40,4 +40,5 @@ class FinetuneOutputs(Outputs):
     encoder: str = "radar"
     n_tokens: int = 16
     trainable_params: dict[str, int] = {}
+    excluded_frames: dict[str, int] = {}  # per split: masked for unreadable sensor data
     val_losses: list[float] = []     # teacher-forced caption loss on the val split, per epoch

@@ -56,7 +56,9 @@ class IngestConfig(Section):
 class IngestOutputs(Outputs):
     n_frames: int
     geometry: str
-    n_quarantined: int
+    n_quarantined: int              # quarantine.jsonl entries (dropped frames and sensor faults)
+    # frames kept in frames.jsonl with a bad tesseract / camera file (their `faults`)
+    sensor_faults: dict[str, int] = {}
     splits: dict[str, int]          # frames per split
     sequences: list[int]            # sequences indexed
     missing_sequences: list[int]    # in the split config but in no root

@@ -32,3 +32,4 @@ class TeacherOutputs(Outputs):
     n_tokens: int
     grid: list[int]
     n_frames: int
+    bad_frames: list[dict] = []     # {"frame_id", "file", "reason"}: camera unusable, tokens NaN

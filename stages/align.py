@@ -22,13 +22,14 @@ import hashlib
 import json
 import math
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
 from schemas.align import AlignConfig
 from schemas.vlm import VlmConfig
-from stages.common.progress import track
+from stages.common.progress import log, track
 from stages.common.frames import BUS_OR_TRUCK, fov_objects, read_frames
 
 SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.data)
@@ -40,7 +41,7 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
     """Everything training needs, as JSON (torchrun workers read it from `scratch/job.json`)."""
     import zarr
 
-    from stages.training.data import load_stats
+    from stages.training.data import bad_frames, load_stats, usable
 
     frames = read_frames(inputs["ingest"])
     project, teacher = inputs["project"], inputs["teacher"]
@@ -53,13 +54,23 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
         return ids
 
     available = ids_in(project, "radar.zarr") & ids_in(teacher, "teacher.zarr")
-    split_ids = {s: [r["frame_id"] for r in frames if r["split"] == s and r["frame_id"] in available]
-                 for s in ("train", "val")}
+    # A frame whose radar or camera could not be read has NaN inputs or targets: masked
+    # (one such frame in a batch makes every weight NaN after a step; decision 0160).
+    bad = {**bad_frames(inputs, "camera"), **bad_frames(inputs, "radar")}
+    split_ids, excluded = {}, {}
+    for s in ("train", "val"):
+        present = [r["frame_id"] for r in frames if r["split"] == s and r["frame_id"] in available]
+        split_ids[s], masked = usable(present, bad)
+        excluded[s] = len(masked)
+    if any(excluded.values()):
+        print(f"align: masked {excluded['train']} train and {excluded['val']} val frame(s) with "
+              f"unreadable radar or camera data", file=sys.stderr)
     for split, ids in split_ids.items():
         if not ids:
             raise ValueError(f"align: no {split} frames present in both the project and the "
                              f"teacher artifacts (check ingest.split and teacher.splits)")
-    missing = sum(r["split"] in ("train", "val") for r in frames) - sum(map(len, split_ids.values()))
+    missing = (sum(r["split"] in ("train", "val") for r in frames)
+               - sum(map(len, split_ids.values())) - sum(excluded.values()))
     if missing:
         print(f"align: {missing} train/val frames lack radar or teacher data; skipped",
               file=sys.stderr)
@@ -86,6 +97,7 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
         "cfg": cfg.model_dump(mode="json"),
         "project_dir": str(project.path), "teacher_dir": str(teacher.path),
         "stats": stats, "train_ids": split_ids["train"], "val_ids": split_ids["val"],
+        "excluded_frames": excluded,
         "labels": labels,
         "model": {
             "encoder": {"in_channels": in_channels, "pool": cfg.pool, "grid": grid,
@@ -232,14 +244,21 @@ def _train(job: dict, ctx) -> None:
         skip = 0
         mine = [b[ctx.rank::ctx.world] for b in batches]
         loader = DataLoader(train_set, batch_sampler=mine, num_workers=cfg.workers)
-        if ctx.is_main:
-            loader = track(loader, f"align epoch {epoch + 1}/{cfg.epochs}", total=len(mine))
+        if ctx.is_main:  # the epoch's log line is below, with the val loss
+            loader = track(loader, f"align epoch {epoch + 1}/{cfg.epochs}", total=len(mine),
+                           summary=False)
+        t0 = time.perf_counter()
         model.train()
         losses = []
         for x, y in loader:
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * lr_factor(step, total, warmup)
             loss = alignment_loss(model(x), y)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(
+                    f"align: loss {loss.item()} at step {step}: a batch holds a non-finite "
+                    f"radar frame or teacher token that no bad-frame list names (re-run "
+                    f"project/teacher with this code so their manifests list it)")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             ddp.average_gradients(params, ctx)
@@ -252,8 +271,9 @@ def _train(job: dict, ctx) -> None:
             val = mean_loss(model, val_set, cfg.batch_size)
             meta["history"].append({"epoch": epoch + 1, "step": step, "val_loss": val,
                                     "train_loss": sum(losses) / max(1, len(losses))})
-            print(f"align: epoch {epoch + 1}/{cfg.epochs} step {step} "
-                  f"train {meta['history'][-1]['train_loss']:.4f} val {val:.4f}", file=sys.stderr)
+            log(f"align: epoch {epoch + 1}/{cfg.epochs} step {step} "
+                f"train {meta['history'][-1]['train_loss']:.4f} val {val:.4f} "
+                f"({time.perf_counter() - t0:.1f} s)")
         meta["done"] = epoch + 1 == cfg.epochs
         checkpoint()
     ddp.barrier(ctx)
@@ -409,7 +429,8 @@ def run(cfg: AlignConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
               "align": job["cfg"], "steps": meta["step"], "history": meta["history"],
               "metrics": metrics}
     save_align(out, model.encoder, model.projector, model.head, config)
-    return {"metrics": metrics, "channels": job["model"]["encoder"]["in_channels"],
+    return {"metrics": metrics, "excluded_frames": job["excluded_frames"],
+            "channels": job["model"]["encoder"]["in_channels"],
             "n_tokens": job["n_tokens"], "hidden_size": vlm.hidden_size, "steps": meta["step"]}
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from stages.common.progress import track
 
 def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
         vlm: VlmConfig) -> dict:
+    from stages.training.data import bad_frames, usable
     from stages.vlm.data import caption_format, read_captions, split
     from stages.vlm.features import SUBSTITUTES, encode
 
@@ -31,7 +33,18 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
     if not test:
         raise ValueError(f"{caps.file('captions.jsonl')}: no test-split captions")
     frame_ids = [r["frame_id"] for r in test]
-    captioner, tok, encoder, frames, features = load_model(inputs, vlm, frame_ids, scratch)
+    # A test frame whose sensor input could not be read is not encoded: its prediction is empty
+    # and says why (`no_input`), so score counts it as a frame without radar (decision 0160).
+    sensor = json.loads(inputs["finetune"].file("config.json").read_text())["encoder"]
+    bad = bad_frames(inputs, sensor)
+    good, masked = usable(frame_ids, bad)
+    if masked:
+        print(f"decode: {len(masked)} of {len(frame_ids)} test frame(s) have no readable "
+              f"{sensor} data: predicted empty", file=sys.stderr)
+    if not good:
+        raise ValueError(f"decode: none of the {len(frame_ids)} test frames has readable "
+                         f"{sensor} data (project/teacher bad_frames)")
+    captioner, tok, encoder, frames, features = load_model(inputs, vlm, good, scratch)
 
     out.mkdir(parents=True, exist_ok=True)
     runs = {"predictions.jsonl": features}
@@ -44,18 +57,24 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
         tokens = project(captioner, feats, cfg.batch_size)
         if name == "predictions.jsonl":
             norms["token_norm_projector"] = float(tokens.float().norm(dim=-1).mean())
-        texts = generate(captioner, tok, tokens, cfg, name)
-        write_predictions(out / name, frame_ids, texts)
+        texts = dict(zip(good, generate(captioner, tok, tokens, cfg, name)))
+        write_predictions(out / name, frame_ids, texts, {f: bad[f] for f in masked})
     emb = captioner.lm.get_input_embeddings().weight
     norms["token_norm_embedding"] = float(emb.detach().float().norm(dim=-1).mean())
-    return {"format": fmt, "n_frames": len(frame_ids), **norms, "files": sorted(runs)}
+    return {"format": fmt, "n_frames": len(frame_ids), "no_input_frames": len(masked), **norms,
+            "files": sorted(runs)}
 
 
-def write_predictions(path: Path, frame_ids: list[str], texts: list[str]) -> None:
-    """`{"frame_id", "text"}` lines (the predictions format score reads), written atomically."""
+def write_predictions(path: Path, frame_ids: list[str], texts: Mapping[str, str],
+                      no_input: Mapping[str, str] | None = None) -> None:
+    """`{"frame_id", "text"}` lines (the predictions format score reads), written atomically;
+    a frame in `no_input` gets `"text": ""` and `"no_input": <why its sensor data is missing>`."""
     from stages.common.jsonl import write_jsonl
 
-    write_jsonl(path, ({"frame_id": fid, "text": text} for fid, text in zip(frame_ids, texts)))
+    no_input = no_input or {}
+    write_jsonl(path, ({"frame_id": fid, "text": "", "no_input": no_input[fid]}
+                       if fid in no_input else {"frame_id": fid, "text": texts[fid]}
+                       for fid in frame_ids))
 
 
 def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[str],

@@ -21,7 +21,7 @@ from pathlib import Path
 from artifacts.view import Artifact
 from schemas.finetune import FinetuneConfig
 from schemas.vlm import VlmConfig
-from stages.common.progress import track
+from stages.common.progress import log, track
 from stages.vlm.sensors import camera_records, device, encode_radar
 
 
@@ -42,22 +42,31 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
                 vlm: VlmConfig) -> dict:
     """Everything a training process needs, as JSON (it crosses into torchrun ranks): paths,
     configs, train captions, and the frozen encoder's tokens computed once into scratch."""
+    from stages.training.data import bad_frames
     from stages.vlm.data import caption_format, read_captions, split
     from stages.vlm.loading import vlm_dirs
 
     caps = inputs["captions"]
     fmt = caption_format(caps)
     records = read_captions(caps.file("captions.jsonl"), fmt)
-    train, val = split(records, "train"), split(records, "val")
+    # Frames whose sensor input could not be read are masked (decision 0160).
+    bad = bad_frames(inputs, cfg.encoder)
+    (train, n_train_bad), (val, n_val_bad) = (_masked(split(records, s), bad)
+                                              for s in ("train", "val"))
+    if n_train_bad or n_val_bad:
+        print(f"finetune: masked {n_train_bad} train and {n_val_bad} val frame(s) with "
+              f"unreadable {cfg.encoder} data", file=sys.stderr)
     if not train:
-        raise ValueError(f"{caps.file('captions.jsonl')}: no train-split captions")
+        raise ValueError(f"{caps.file('captions.jsonl')}: no train-split captions"
+                         + (f" with readable {cfg.encoder} data" if n_train_bad else ""))
     model_dir, tok_dir = vlm_dirs(vlm, inputs)
     job = {"cfg": cfg.model_dump(mode="json"), "vlm": vlm.model_dump(mode="json"),
            "model_dir": str(model_dir), "tokenizer_dir": str(tok_dir),
            "align_dir": str(inputs["align"].path), "format": fmt,
            "frame_ids": [r["frame_id"] for r in train], "captions": [r[fmt] for r in train],
            "val_frame_ids": [r["frame_id"] for r in val], "val_captions": [r[fmt] for r in val],
-           "out": str(out), "scratch": str(scratch)}
+           "out": str(out), "scratch": str(scratch),
+           "excluded_frames": {"train": n_train_bad, "val": n_val_bad}}
     if cfg.encoder == "radar":
         job["features"] = str(encode_radar(inputs, job["frame_ids"], scratch / "features.safetensors"))
         if val:
@@ -68,6 +77,11 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
         job["val_camera_frames"] = camera_records(inputs["ingest"], job["val_frame_ids"])
     scratch.mkdir(parents=True, exist_ok=True)
     return job
+
+
+def _masked(records: list[dict], bad: Mapping[str, str]) -> tuple[list[dict], int]:
+    kept = [r for r in records if r["frame_id"] not in bad]
+    return kept, len(records) - len(kept)
 
 
 def build_captioner(job: dict, trainable: bool):
@@ -161,6 +175,7 @@ def train_job(job: dict) -> dict:
     autocast = _autocast(job["vlm"]["dtype"])
     dev = device()
     tokens_seen, t0 = 0, time.perf_counter()
+    t_epoch = t0
     lengths = [len(t) for t in targets]
     mean_length = sum(lengths) / max(1, n)
     steps = range(start, total)
@@ -178,6 +193,11 @@ def train_job(job: dict) -> dict:
                 # than long ones'; scaled by its share of tokens, every caption token weighs the
                 # same over an epoch, as in random batches.
                 loss = loss * (sum(lengths[j] for j in idx) / (mean_length * len(idx)))
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"finetune: loss {loss.item()} at step {step}: a batch holds a non-finite input "
+                f"that no bad-frame list names (re-run project with this code so its manifest "
+                f"lists it)")
         opt.zero_grad(set_to_none=True)
         loss.backward()
         ddp.average_gradients(params, ctx)
@@ -192,8 +212,9 @@ def train_job(job: dict) -> dict:
                                                 autocast, dev))
             captioner.train()
             if ctx.is_main:
-                print(f"finetune: epoch {epoch + 1}/{cfg.epochs} train {loss.item():.4f} "
-                      f"val {val_losses[-1]:.4f}", file=sys.stderr)
+                log(f"finetune: epoch {epoch + 1}/{cfg.epochs} train {loss.item():.4f} "
+                    f"val {val_losses[-1]:.4f} ({time.perf_counter() - t_epoch:.1f} s)")
+            t_epoch = time.perf_counter()
         if ctx.is_main and ((step + 1) % cfg.checkpoint_steps == 0 or step + 1 == total):
             state = {f"model.{k}": v for k, v in trainable_state(captioner).items()}
             state.update(optimizer_tensors(opt))
@@ -224,6 +245,7 @@ def train_job(job: dict) -> dict:
                               "train_tokens_per_s": tokens_seen * ctx.world / max(seconds, 1e-9),
                               "seconds": seconds},
                   "val_losses": val_losses, "format": job["format"], "encoder": cfg.encoder,
+                  "excluded_frames": job.get("excluded_frames", {}),
                   "n_tokens": captioner_tokens(captioner), "trainable_params": counts}
         write_json_atomic(Path(job["scratch"]) / "result.json", result)
     ddp.barrier(ctx)

@@ -91,24 +91,29 @@ def run_partition(cfg: IngestConfig, inputs: Mapping, name: str, out: Path,
                     raise LayoutError(f"a second label for radar frame {frame.radar_idx}",
                                       str(label_path), 1)
                 files = reader.frame_files(path, frame)
-                _check_tesseract(files["tesseract"], geo.shape)
-                _check_camera(files["camera"])
                 objects = reader.radar_objects(frame, calib)
             except KradarError as e:
                 bad(e, frame_id)
                 continue
+            # A bad sensor file leaves the frame in the index, flagged: its labels still count
+            # at test time (scored as a frame without that sensor) and training masks it
+            # (decision 0160).
+            faults = sensor_faults(files, geo.shape, lambda e: bad(e, frame_id))
             seen.add(frame_id)
             frames.append({"frame_id": frame_id, "seq": seq, "split": cfg.split.of(seq),
                            "weather": sequence.weather, "road": sequence.road,
                            "time": sequence.time, "indices": frame.label.indices,
                            "files": {k: _relative(v, root) for k, v in files.items()},
-                           "objects": objects})
+                           "objects": objects, **({"faults": faults} if faults else {})})
 
     index()
     write_jsonl(out / FRAMES_FILE, frames)
     write_jsonl(out / QUARANTINE_FILE, quarantine)
+    faulty = Counter(sensor for f in frames for sensor in f.get("faults", {}))
     return {"seq": seq, "split": cfg.split.of(seq), "n_frames": len(frames),
-            "quarantined": dict(Counter(q["kind"] for q in quarantine))}
+            "quarantined": dict(Counter(q["kind"] for q in quarantine)),
+            "sensor_faults": dict(faulty), "n_kept_faulty": sum(bool(f.get("faults"))
+                                                              for f in frames)}
 
 
 def finalize(cfg: IngestConfig, inputs: Mapping, parts: Mapping[str, tuple[Path, dict]],
@@ -126,7 +131,9 @@ def finalize(cfg: IngestConfig, inputs: Mapping, parts: Mapping[str, tuple[Path,
         frames += [rec for _, rec in read_jsonl(d / FRAMES_FILE, ("seq",))]
         quarantine += [{**q, "file": str(root / q["file"]) if q.get("file") else q.get("file")}
                        for _, q in read_jsonl(d / QUARANTINE_FILE, ())]
-    index_check.check_index(found, cfg.split.model_dump(), frames, quarantine,
+    # a frame kept with a bad tesseract is no usable radar frame (all NaN downstream)
+    with_radar = [f for f in frames if "tesseract" not in f.get("faults", {})]
+    index_check.check_index(found, cfg.split.model_dump(), with_radar, quarantine,
                             get_geometry(geo_name).name)
     summaries = [s for _, s in parts.values()]
     missing = sorted(_wanted(cfg) - {s["seq"] for s in summaries})
@@ -134,20 +141,41 @@ def finalize(cfg: IngestConfig, inputs: Mapping, parts: Mapping[str, tuple[Path,
         print(f"ingest: warning: sequences {missing} of the split config are in no root",
               file=sys.stderr)
     kinds: Counter = Counter()
+    faulty: Counter = Counter()
     for s in summaries:
         kinds.update(s["quarantined"])
+        faulty.update(s.get("sensor_faults", {}))
     n_frames, n_bad = sum(s["n_frames"] for s in summaries), sum(kinds.values())
+    kept = sum(s.get("n_kept_faulty", 0) for s in summaries)
     if n_bad:
-        print(f"ingest: quarantined {n_bad} frame(s) of {n_frames + n_bad} "
-              f"({', '.join(f'{n} {k}' for k, n in kinds.items())}); details in "
-              f"parts/<seq>/{QUARANTINE_FILE}", file=sys.stderr)
+        print(f"ingest: quarantined {n_bad} frame(s) of {n_frames + n_bad - sum(faulty.values())} "
+              f"({', '.join(f'{n} {k}' for k, n in kinds.items())}); {kept} of them kept with a "
+              f"bad sensor file, masked downstream; details in parts/<seq>/{QUARANTINE_FILE}",
+              file=sys.stderr)
     splits = Counter()
     for s in summaries:
         splits[s["split"]] += s["n_frames"]
     return {"n_frames": n_frames, "geometry": get_geometry(geo_name).name, "n_quarantined": n_bad,
             "splits": {s: splits.get(s, 0) for s in ("train", "val", "test")},
             "sequences": sorted(s["seq"] for s in summaries if s["n_frames"]),
-            "missing_sequences": missing}
+            "missing_sequences": missing,
+            "sensor_faults": {s: faulty.get(s, 0) for s in ("tesseract", "camera")}}
+
+
+def sensor_faults(files: Mapping[str, Path], shape: tuple[int, ...], report) -> dict[str, str]:
+    """{"tesseract"|"camera": reason} for the frame's sensor files that fail the cheap checks;
+    each failure also goes to `report` (the quarantine, or the on_bad_frame: fail error)."""
+    from stages.kradar.errors import KradarError
+
+    faults = {}
+    for sensor, check in (("tesseract", lambda p: _check_tesseract(p, shape)),
+                          ("camera", _check_camera)):
+        try:
+            check(files[sensor])
+        except KradarError as e:
+            report(e)
+            faults[sensor] = e.reason
+    return faults
 
 
 def _relative(path: str | Path | None, root: Path) -> str | None:

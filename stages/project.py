@@ -47,10 +47,17 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
                          geo.azimuth_deg)
     total = np.zeros(len(names))
     total_sq = np.zeros(len(names))
-    count, bad = 0, []
-    tasks = [(f["files"]["tesseract"], geo.name, cfg.channels, cfg.inflater) for f in frames]
+    count = 0
+    # A tesseract ingest flagged (missing, bad header) is not read: NaN like an unreadable one.
+    bad = [{"frame_id": f["frame_id"], "reason": f["faults"]["tesseract"],
+            "file": root_relative(f["files"]["tesseract"])} for f in frames
+           if "tesseract" in f.get("faults", {})]
+    todo = [i for i, f in enumerate(frames) if "tesseract" not in f.get("faults", {})]
+    tasks = [(frames[i]["files"]["tesseract"], geo.name, cfg.channels, cfg.inflater)
+             for i in todo]
     results = _map_frames(tasks, cfg.scheduler, cfg.workers)
-    for i, result in track(results, f"project sequence {name}", total=len(tasks)):
+    for t, result in track(results, f"project sequence {name}", total=len(tasks)):
+        i = todo[t]
         frame = frames[i]
         if isinstance(result, str):
             if cfg.on_bad_frame == "fail":
@@ -64,6 +71,7 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
         total += values.sum(axis=1)
         total_sq += (values * values).sum(axis=1)
         count += values.shape[1]
+    bad.sort(key=lambda b: b["frame_id"])
     if bad:
         print(f"project: sequence {name}: {len(bad)} frame(s) unreadable, written as NaN: "
               + "; ".join(f"{b['frame_id']}: {b['reason']}" for b in bad[:3]), file=sys.stderr)

@@ -32,6 +32,16 @@ def read_predictions(path: Path, known: Mapping[str, dict]) -> dict[str, str]:
     return preds
 
 
+NO_INPUT = "no_input"  # parse_status of a frame decode had no sensor data for (decision 0160)
+
+
+def no_input_frames(path: Path) -> set[str]:
+    """Frame ids whose prediction line says `no_input` (decode could not read their radar or
+    camera): scored as empty predictions, counted apart from parse failures."""
+    return {str(row["frame_id"]) for _, row in read_jsonl(path, ("frame_id",))
+            if row.get(NO_INPUT)}
+
+
 @dataclass(frozen=True)
 class Prior:
     """The prior baseline's caption and how it was chosen (decision 0049)."""
@@ -95,7 +105,7 @@ def _gt_objects(frames: list[dict], fmt: str, top_k: int) -> list[list]:
 
 
 def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prior_text: str,
-                cfg: ScoreConfig) -> tuple[dict, list, list]:
+                cfg: ScoreConfig, no_input: set[str] = frozenset()) -> tuple[dict, list, list]:
     """scores.json's metric sections for generated `texts` (one per captions.jsonl row in
     `frames`), plus the parsed GT and predicted objects. No I/O: the benchmark times this."""
     from stages.captioning import metrics
@@ -103,6 +113,8 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     weather, seq = [f["weather"] for f in frames], [f["seq"] for f in frames]
     gt = _gt_objects(frames, fmt, top_k)
     pred_objs, failed, results = _parse_all(texts, fmt, top_k)
+    absent = [f["frame_id"] in no_input for f in frames]  # empty predictions, not parse failures
+    failed = [x and not a for x, a in zip(failed, absent)]
     stats = metrics.frame_stats(gt, pred_objs, failed)
     scores = metrics.score_frames(stats, weather, seq)
 
@@ -117,8 +129,9 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
         scores["vs_prior"] = metrics.paired_difference(stats, prior_stats, weather, seq,
                                                        cfg.bootstrap, cfg.seed, cfg.ci_level)
     scores["format"] = fmt
-    scores["parse_status"] = {s: sum(r.status == s for r in results)
+    scores["parse_status"] = {s: sum(r.status == s and not a for r, a in zip(results, absent))
                               for s in (parsing.OK, parsing.PARTIAL, parsing.FAILED)}
+    scores["parse_status"][NO_INPUT] = sum(absent)
     return scores, gt, pred_objs
 
 
@@ -143,7 +156,8 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     texts = [preds[f["frame_id"]] for f in frames]
     prior = prior_caption(captions, fmt,
                           json_count=bool(cap_art.outputs.get("json_count", True)))
-    scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior.caption, cfg)
+    scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior.caption, cfg,
+                                        no_input_frames(pred_path))
     scores["prior_definition"] = prior.as_json()
     if "detect" in inputs:  # the set-prediction head on the same frames (issue 13)
         scores["head"] = _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art)

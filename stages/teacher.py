@@ -19,13 +19,15 @@ import functools
 import hashlib
 import json
 import os
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
 from schemas.teacher import TeacherConfig
 from stages.common.progress import track
-from stages.common.frames import read_frames
+from stages.common.frames import read_frames, sensor_fault
+from stages.kradar.fingerprint import root_relative
 from stages.vlm.siglip import pooled_tokens, preprocess
 
 FRAME_CHUNK = 64  # frames per Zarr chunk: one writer (this partition) per chunk
@@ -140,13 +142,32 @@ def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str,
     # and write once, so each Zarr chunk is written exactly once, by this partition only.
     step = max(1, cfg.batch_size)
     batches = [range(i, min(i + step, len(frames))) for i in range(0, len(frames), step)]
-    buffer = np.empty((len(frames), n_tok, dim), np.float32)
+    # A camera image ingest flagged or PIL cannot decode gets NaN tokens and is listed in
+    # outputs.bad_frames; align masks it (stages.training.data.bad_frames, decision 0160).
+    buffer = np.full((len(frames), n_tok, dim), np.nan, np.float32)
+    bad = []
     for batch in track(batches, f"teacher seq {name}"):
-        pixels = torch.from_numpy(np.stack([preprocess(frames[i]["files"]["camera"], size)
-                                            for i in batch]))
-        buffer[batch.start:batch.stop] = pooled_tokens(model, pixels, grid).numpy()
+        good, pixels = [], []
+        for i in batch:
+            camera = frames[i]["files"]["camera"]
+            reason = sensor_fault(frames[i], "camera")
+            if reason is None:
+                try:
+                    pixels.append(preprocess(camera, size))
+                    good.append(i)
+                    continue
+                except OSError as e:
+                    reason = str(e)
+            bad.append({"frame_id": frames[i]["frame_id"], "file": root_relative(camera),
+                        "reason": reason})
+        if good:
+            buffer[good] = pooled_tokens(model, torch.from_numpy(np.stack(pixels)), grid).numpy()
     tokens[:] = buffer
-    return {"n_frames": len(frames), "dim": dim, "n_tokens": n_tok, "grid": list(grid)}
+    if bad:
+        print(f"teacher: sequence {name}: {len(bad)} camera image(s) unusable, tokens NaN: "
+              + "; ".join(f"{b['frame_id']}: {b['reason']}" for b in bad[:3]), file=sys.stderr)
+    return {"n_frames": len(frames), "dim": dim, "n_tokens": n_tok, "grid": list(grid),
+            "bad_frames": bad}
 
 
 def finalize(cfg: TeacherConfig, inputs: Mapping[str, Artifact],
@@ -159,4 +180,6 @@ def finalize(cfg: TeacherConfig, inputs: Mapping[str, Artifact],
         raise ValueError(f"teacher partitions disagree on (dim, n_tokens): {sorted(dims)}")
     dim, n_tok = dims.pop()
     return {"dim": dim, "n_tokens": n_tok, "grid": list(cfg.grid),
-            "n_frames": sum(s["n_frames"] for s in summaries)}
+            "n_frames": sum(s["n_frames"] for s in summaries),
+            "bad_frames": sorted((b for s in summaries for b in s.get("bad_frames", [])),
+                                 key=lambda b: b["frame_id"])}

@@ -28,6 +28,7 @@ project:
 captions:
   format: json
   top_k: 4
+  json_count: false       # the paper's JSON shape {"objects": [...]} (the demo adds "count", 0041)
 
 teacher:
   model_path: /models/siglip-base-patch16-224   # a local google/siglip-base-patch16-224

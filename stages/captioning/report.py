@@ -34,7 +34,9 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
     ps = scores.get("parse_status", {})
     lines += [f"| Parse failures | {_fmt(o['parse_failure_rate'], 3)} "
               f"(ok {ps.get('ok', 0)}, partial {ps.get('partial', 0)}, "
-              f"failed {ps.get('failed', 0)}) | {_fmt(p['parse_failure_rate'], 3)} |", "",
+              f"failed {ps.get('failed', 0)}"
+              + (f", no radar input {ps['no_input']}, scored empty" if ps.get("no_input") else "")
+              + f") | {_fmt(p['parse_failure_rate'], 3)} |", "",
               *_prior_note(scores.get("prior_definition")), "",
               *_versus_prior(o.get("f1"), p.get("f1"), scores.get("vs_prior"), pct),
               "## Per weather", "",

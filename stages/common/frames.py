@@ -17,6 +17,11 @@ def fov_objects(rec: dict, max_range_m: float, max_abs_azimuth_deg: float) -> li
             if o["range_m"] <= max_range_m and abs(o["azimuth_deg"]) <= max_abs_azimuth_deg]
 
 
+def sensor_fault(rec: dict, sensor: str) -> str | None:
+    """Why ingest found the frame's `sensor` file ("tesseract" | "camera") unusable, or None."""
+    return rec.get("faults", {}).get(sensor)
+
+
 def frame_sources(ingest: Any, parts: Any = None) -> list[Path]:
     """The frames.jsonl files of an ingest artifact: one per sequence partition (in sequence
     order; only the sequences this stage reads, docs/store.md §1.3), or a single artifact-level

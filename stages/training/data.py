@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +112,38 @@ class ZarrFrames(Dataset):
         state = dict(self.__dict__)
         state["_arrays"], state["_cache"] = {}, OrderedDict()
         return state
+
+
+# ----------------------------------------------------------------------------- bad frames
+SENSORS = ("radar", "camera")
+
+
+def bad_frames(inputs: Mapping[str, Any], sensor: str) -> dict[str, str]:
+    """frame_id → why the frame's `sensor` input ("radar" | "camera") is unusable.
+
+    radar: every frame `project` wrote as NaN (its `outputs.bad_frames`: a tesseract ingest
+    flagged, or one that failed to inflate under `project.on_bad_frame: nan`). camera: a camera
+    file ingest flagged (frames.jsonl `faults`) or `teacher` could not decode (its
+    `outputs.bad_frames`). Every stage that trains on or encodes a sensor masks these frames
+    (decision 0160); `inputs` are a stage's input artifacts (`project`, `ingest`, `teacher`)."""
+    if sensor == "radar":
+        return {b["frame_id"]: b["reason"]
+                for b in inputs["project"].outputs.get("bad_frames", [])}
+    if sensor == "camera":
+        from stages.common.frames import read_frames, sensor_fault
+
+        bad = {r["frame_id"]: reason for r in read_frames(inputs["ingest"])
+               if (reason := sensor_fault(r, "camera"))}
+        if "teacher" in inputs:
+            bad.update({b["frame_id"]: b["reason"]
+                        for b in inputs["teacher"].outputs.get("bad_frames", [])})
+        return bad
+    raise ValueError(f"unknown sensor {sensor!r}: expected one of {SENSORS}")
+
+
+def usable(frame_ids: Sequence[str], bad: Mapping[str, str]) -> tuple[list[str], list[str]]:
+    """(frame ids to keep, frame ids masked), each in the given order."""
+    return [f for f in frame_ids if f not in bad], [f for f in frame_ids if f in bad]
 
 
 def load_stats(path: Path) -> dict:

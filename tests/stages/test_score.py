@@ -96,7 +96,7 @@ def test_score_end_to_end(fixture, tmp_path):
     assert set(s["overall"]) == KEYS and set(s["baselines"]["prior"]) == KEYS
     assert s["overall"]["n_frames"] == 8
     assert s["overall"]["parse_failure_rate"] == pytest.approx(1 / 8)
-    assert s["parse_status"] == {"ok": 6, "partial": 1, "failed": 1}
+    assert s["parse_status"] == {"ok": 6, "partial": 1, "failed": 1, "no_input": 0}
     assert 0.5 < s["overall"]["f1"] < 1 and s["overall"]["hallucination"] == 0.0
     assert s["overall"]["range_mae"] == 0.0 and s["overall"]["azimuth_mae"] == 0.0
     assert set(s["per_weather"]) == {"fog", "heavy_snow"} and set(s["per_sequence"]) == {"38",

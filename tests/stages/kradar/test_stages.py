@@ -13,6 +13,7 @@ from schemas.ingest import IngestConfig, SplitConfig
 from schemas.project import ProjectConfig
 from schemas.simulate import SimulateConfig
 from stages import ingest, project, simulate
+from stages.common.frames import read_frames
 from stages.kradar.errors import KradarError
 from stages.kradar.index_check import EmptyIndexError
 
@@ -135,7 +136,12 @@ def test_hostile_frames_are_quarantined_with_reasons(pipeline_run, tmp_path, cap
     _, sim, _ = pipeline_run
     root = _hostile_tree(tmp_path, sim)
     ing = _ingest(tmp_path, {}, source="kradar", roots=[str(root)], geometry="test")
-    assert ing.outputs["n_quarantined"] == 7 and ing.outputs["n_frames"] == 5
+    assert ing.outputs["n_quarantined"] == 7 and ing.outputs["n_frames"] == 11
+    # bad sensor files keep their (well-labelled) frame, flagged; a bad label drops it
+    assert ing.outputs["sensor_faults"] == {"tesseract": 5, "camera": 1}
+    flagged = [f for f in read_frames(ing) if f.get("faults")]
+    assert len(flagged) == 6 and {k for f in flagged for k in f["faults"]} == {"tesseract",
+                                                                                "camera"}
     rows = _quarantine(ing)
     reasons = " | ".join(r["reason"] for r in rows)
     for fragment in ("truncated", "not a MAT level-5 file", "no variable 'arrDREA'",
@@ -146,7 +152,17 @@ def test_hostile_frames_are_quarantined_with_reasons(pipeline_run, tmp_path, cap
     assert label_row["line"] == 2 and label_row["file"].endswith(".txt")
     assert all(r["file"] for r in rows)
     err = capsys.readouterr().err
-    assert err.count("ingest: quarantined 7 frame(s) of 12") == 1
+    assert err.count("ingest: quarantined 7 frame(s) of 12") == 1 and "6 of them kept" in err
+
+    # project does not read a tesseract ingest flagged: NaN and listed, even under `fail`
+    summary = project.run_partition(ProjectConfig(), {"ingest": ing}, "11",
+                                    _dir(tmp_path, "p11"), tmp_path)
+    assert {b["frame_id"]: b["reason"] for b in summary["bad_frames"]} == {
+        f["frame_id"]: f["faults"]["tesseract"] for f in flagged if f["seq"] == 11}
+    from stages.kradar.zarr_io import open_radar
+    radar, ids = open_radar(tmp_path / "p11")
+    bad_rows = [ids.index(b["frame_id"]) for b in summary["bad_frames"]]
+    assert len(bad_rows) == 2 and all(np.isnan(radar[i]).all() for i in bad_rows)
 
     with pytest.raises(KradarError, match="on_bad_frame: fail") as exc:
         _ingest(tmp_path / "again", {}, source="kradar", roots=[str(root)], geometry="test",

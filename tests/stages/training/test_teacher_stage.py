@@ -70,7 +70,7 @@ def test_local_siglip_directory_tokens_are_pooled_patches(ingest, siglip_dir, tm
     parts, outputs = _run(cfg, ingest, tmp_path / "teacher")
     assert sorted(parts) == ["1", "2"]                 # test split excluded by default
     assert TeacherOutputs.model_validate(outputs).dim == 24
-    assert outputs == {"dim": 24, "n_tokens": 4, "grid": [2, 2], "n_frames": 6}
+    assert outputs == {"dim": 24, "n_tokens": 4, "grid": [2, 2], "n_frames": 6, "bad_frames": []}
 
     group = zarr.open_group(str(parts["1"][0] / "teacher.zarr"), mode="r")
     tokens = group["tokens"][:]

@@ -34,10 +34,6 @@ def _corrupt_stream(mat: Path) -> None:
     mat.write_bytes(bytes(data))
 
 
-def _frame_id(seq: int, path: Path, labels: dict) -> str:
-    return labels[(seq, path.name)]
-
-
 @pytest.fixture(scope="module")
 def bad_run(tmp_path_factory):
     store = tmp_path_factory.mktemp("store")
@@ -45,7 +41,8 @@ def bad_run(tmp_path_factory):
     assert sim.returncode == 0, sim.stderr[-2000:]
     shown = json.loads(_pipeline(store, "show", "simulate", "-c", "test", "--json").stdout)
     root = tmp_path_factory.mktemp("kradar") / "root"
-    shutil.copytree(Path(shown["path"]) / "tree", root)
+    for seq in (Path(shown["path"]) / "parts").iterdir():   # a partition is a sequence folder
+        shutil.copytree(seq, root / seq.name)
 
     # (seq, sorted position): which files to break
     mats = {s: sorted((root / str(s) / "radar_tesseract").glob("*.mat")) for s in (1, 5, 18, 38)}

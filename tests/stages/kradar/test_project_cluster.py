@@ -25,14 +25,19 @@ def long_sequence(tmp_path_factory):
     from stages.kradar.simulator import simulate_tree
 
     base = tmp_path_factory.mktemp("cluster")
-    simulate_tree(base / "tree", "test", [SEQ], N_FRAMES, seed=5)
-    out = base / "ingest"
-    out.mkdir()
-    cfg = IngestConfig(source="kradar", roots=[str(base / "tree")], geometry="test",
+    root = base / "tree"
+    simulate_tree(root, "test", [SEQ], N_FRAMES, seed=5)
+    cfg = IngestConfig(source="kradar", roots=[str(root)], geometry="test",
                        split=SplitConfig(train=[SEQ], val=[], test=[]))
-    outputs = ingest.run(cfg, {}, out, base)
+    out = base / "ingest"
+    part = out / "parts" / str(SEQ)
+    part.mkdir(parents=True)
+    summary = ingest.run_partition(cfg, {}, str(SEQ), part, base)
+    outputs = ingest.finalize(cfg, {}, {str(SEQ): (part, summary)}, out)
     assert outputs["n_frames"] == N_FRAMES
-    return base, Artifact("ingest", "i" * 64, out, {"outputs": outputs})
+    return base, Artifact("ingest", "i" * 64, out, {"outputs": outputs,
+                                                    "partitions": {str(SEQ): {}}},
+                          roots=(root,))
 
 
 def _chunks(part_dir):

@@ -72,8 +72,15 @@ def plan(cfg: DetectConfig, inputs: Mapping[str, Artifact], scratch: Path,
     for seq in project.parts:
         group = zarr.open_group(str(project.part(seq) / "radar.zarr"), mode="r")
         available.update(str(x) for x in group["frame_id"][:])
-    ids = {s: [r["frame_id"] for r in frames if r["split"] == s and r["frame_id"] in available]
-           for s in SPLITS}
+    from stages.training.data import bad_frames, usable
+
+    # A frame project wrote as NaN is masked (decision 0160); a masked val/test frame is
+    # written below with no boxes, so it stays in the scored frames.
+    bad = bad_frames(inputs, "radar")
+    ids, masked = {}, {}
+    for s in SPLITS:
+        ids[s], masked[s] = usable([r["frame_id"] for r in frames
+                                    if r["split"] == s and r["frame_id"] in available], bad)
     for split in ("train", "val"):
         if not ids[split]:
             raise ValueError(f"detect: no {split} frames with radar data in the project "
@@ -101,7 +108,7 @@ def plan(cfg: DetectConfig, inputs: Mapping[str, Artifact], scratch: Path,
     return {"cfg": cfg.model_dump(mode="json"), "project_dir": str(project.path),
             "align_dir": str(align.path), "align_key": align.key,
             "stats": {"channel": align_cfg["channels"], **align_cfg["stats"]},
-            "ids": ids, "targets": targets, "scratch": str(scratch)}
+            "ids": ids, "masked": masked, "targets": targets, "scratch": str(scratch)}
 
 
 def job_digest(job: dict) -> str:
@@ -449,6 +456,10 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
                          "text": caption_text(d, threshold, captions)})
             box_rows.append({"frame_id": fid, "split": split,
                              "boxes": [b for b in d if b["score"] >= cfg.min_box_score]})
+    for split in ("val", "test"):
+        for fid in job.get("masked", {}).get(split, []):
+            rows.append({"frame_id": fid, "split": split, "text": "", "no_input": "radar"})
+            box_rows.append({"frame_id": fid, "split": split, "boxes": []})
     write_jsonl(out / "predictions.jsonl", rows)
     write_jsonl(out / "boxes.jsonl", box_rows)
     model = _trainable(cfg, encoder, head)

@@ -237,54 +237,6 @@ stages:
     - .pipeline/refs/align.json:
         cache: false
         persist: true
-  detect:
-    cmd: pipeline run --only detect -c params.yaml
-    params:
-    - params.yaml:
-      - detect
-      - captions
-    deps:
-    - artifacts/__init__.py
-    - artifacts/view.py
-    - schemas/__init__.py
-    - schemas/base.py
-    - schemas/captions.py
-    - schemas/detect.py
-    - stages/__init__.py
-    - stages/captioning/__init__.py
-    - stages/captioning/metrics.py
-    - stages/captioning/numbers.py
-    - stages/captioning/parse.py
-    - stages/captioning/render.py
-    - stages/captioning/sectors.py
-    - stages/captioning/vocab.py
-    - stages/common/__init__.py
-    - stages/common/frames.py
-    - stages/common/jsonl.py
-    - stages/common/progress.py
-    - stages/detect.py
-    - stages/detection/__init__.py
-    - stages/detection/metrics.py
-    - stages/nn/__init__.py
-    - stages/nn/align_head.py
-    - stages/nn/detr_head.py
-    - stages/nn/pooling.py
-    - stages/nn/projector.py
-    - stages/nn/radar_encoder.py
-    - stages/nn/resnet.py
-    - stages/training/__init__.py
-    - stages/training/checkpoint.py
-    - stages/training/data.py
-    - stages/training/ddp.py
-    - stages/training/schedule.py
-    - stages/training/seed.py
-    - .pipeline/refs/ingest.json
-    - .pipeline/refs/project.json
-    - .pipeline/refs/align.json
-    outs:
-    - .pipeline/refs/detect.json:
-        cache: false
-        persist: true
   finetune:
     cmd: pipeline run --only finetune -c params.yaml
     params:
@@ -419,7 +371,6 @@ stages:
     - .pipeline/refs/project.json
     - .pipeline/refs/captions.json
     - .pipeline/refs/decode.json
-    - .pipeline/refs/detect.json
     outs:
     - .pipeline/refs/score.json:
         cache: false

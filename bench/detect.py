@@ -25,14 +25,20 @@ GRIDS = {"features": [{"features": f} for f in ("map", "tokens", "pyramid")],
          "finetune": [{"finetune_encoder": False}, {"finetune_encoder": True, "epochs": 6}]}
 
 
-def artifacts(store_dir: Path) -> dict:
+def artifacts(store_dir: Path, align_dir: Path | None = None) -> dict:
+    """The store's latest ingest / project / align (or an align output directory)."""
     from artifacts.store import Store
+    from artifacts.view import Artifact
 
     store = Store(store_dir)
     out = {}
-    for stage in ("ingest", "project", "align"):
+    for stage in ("ingest", "project") + (() if align_dir else ("align",)):
         ref = json.loads((store_dir / "refs" / f"{stage}.json").read_text())
         out[stage] = store.load(stage, ref["key"])
+    if align_dir:
+        conf = json.loads((align_dir / "config.json").read_text())
+        out["align"] = Artifact("align", "0" * 64, align_dir,
+                                {"outputs": {"metrics": conf.get("metrics", {})}})
     return out
 
 
@@ -47,9 +53,10 @@ def main() -> None:
     ap.add_argument("--store", type=Path, required=True)
     ap.add_argument("-s", action="append", default=[], help="detect.KEY=VALUE for every run")
     ap.add_argument("--grid", choices=sorted(GRIDS), default=None)
+    ap.add_argument("--align", type=Path, default=None, help="an align output dir instead")
     args = ap.parse_args()
     base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
-    arts = artifacts(args.store)
+    arts = artifacts(args.store, args.align)
     rows = []
     for extra in GRIDS[args.grid] if args.grid else [{}]:
         cfg = DetectConfig(**{**base, **extra})

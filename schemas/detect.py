@@ -14,7 +14,9 @@ Weight = Annotated[float, Field(gt=0, le=1000)]     # loss weights
 
 
 class DetectConfig(Section):
-    enabled: bool = True
+    # Off in the demo by default: 40 epochs cost ~0.3 s a step x 3,000 steps on 2 cores (too
+    # slow for the Quickstart, decision 0190); `pipeline table` enables it for its head columns.
+    enabled: bool = False
     # Memory the head attends to: map = layer4 cells before pooling; tokens = the pooled radar
     # tokens the VLM sees (before the projector); pyramid = layer2 + layer3 + layer4 cells.
     # Chosen on the val split (decision 0190).

@@ -95,7 +95,7 @@ align:
   fov_max_abs_azimuth_deg: 53.0
 
 detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
-  enabled: true
+  enabled: false          # true: train it and score it beside the captions (decision 0190)
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001

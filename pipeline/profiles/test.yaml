@@ -34,6 +34,7 @@ align:
   batch_size: 4
 
 detect:
+  enabled: true
   epochs: 2
   batch_size: 4
   d_model: 32

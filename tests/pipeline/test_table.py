@@ -121,7 +121,8 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
     for v in PAPER_VARIANTS:
         cfg = load_config(None, list(v.overrides), model=table.config_model).config
         assert cfg.captions.format in ("json", "prose")
-    # Spelling out the demo defaults changes no key: 5ch-json is the plain demo run.
+    # Spelling out the demo defaults changes no key: 5ch-json is the plain demo run (plus the
+    # detection head, which only adds `detect` and changes `score`).
     from artifacts.codehash import CodeHasher
     from pipeline.plan import plan
 
@@ -129,7 +130,8 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
     keys = [{n: p.key for n, p in plan(load_config(None, sets, model=table.config_model).config,
                                         table, hasher).items()}
             for sets in ([], list(PAPER_VARIANTS[3].overrides))]
-    assert keys[0] == keys[1]
+    upstream = [{n: k for n, k in ks.items() if n not in ("detect", "score")} for ks in keys]
+    assert upstream[0] == upstream[1] and "detect" in keys[1] and "detect" not in keys[0]
     xattn = load_config(None, list(PAPER_VARIANTS[-1].overrides), model=table.config_model)
     assert (xattn.config.align.pool, tuple(xattn.config.teacher.grid)) == ("xattn", (8, 4))
     assert TableRequest(sets=["a.b=1"], store=Store("/tmp/s")).run_command(

@@ -39,6 +39,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/heldout.py
     - stages/common/jsonl.py
     - stages/ingest.py
     - stages/kradar/__init__.py

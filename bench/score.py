@@ -63,7 +63,7 @@ def main() -> None:
     texts = predictions(rows, args.format, rnd)
     cfg = ScoreConfig(bootstrap=args.bootstrap)
     t0 = time.perf_counter()
-    scores, _, _ = score_texts(rows, texts, args.format, 4, texts[0], cfg)
+    scores, *_ = score_texts(rows, texts, args.format, 4, texts[0], cfg)
     seconds = time.perf_counter() - t0
     o = scores["overall"]
     print(f"scored {args.frames} frames ({args.format}, {args.bootstrap} bootstrap replicates) "

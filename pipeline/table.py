@@ -30,20 +30,28 @@ class Variant:
 # (format, channels, pooling and its token grid, encoder), so a column means what its name says
 # whatever the base profile; values equal to the demo defaults leave the recipe keys unchanged.
 _AVG = ("align.pool=avg", "teacher.grid=[4,4]")
+_LN = "align.output_norm=layernorm"
 PAPER_VARIANTS: tuple[Variant, ...] = (
     Variant("camera", ("finetune.encoder=camera", "project.channels=5", "captions.format=json",
-                       *_AVG), "Camera, unfrozen ResNet-18 (baseline; no Stage 1)"),
+                       *_AVG, _LN), "Camera, unfrozen ResNet-18 (baseline; no Stage 1)"),
     Variant("5ch-prose", ("finetune.encoder=radar", "project.channels=5",
-                          "captions.format=prose", *_AVG), "5ch +align, prose"),
+                          "captions.format=prose", *_AVG, _LN), "5ch +align, prose"),
     Variant("66ch-prose", ("finetune.encoder=radar", "project.channels=66",
-                           "captions.format=prose", *_AVG, "detect.enabled=true"),
+                           "captions.format=prose", *_AVG, _LN, "detect.enabled=true"),
             "66ch +align, prose (+ the 66ch-head column)"),
     Variant("5ch-json", ("finetune.encoder=radar", "project.channels=5", "captions.format=json",
-                         *_AVG, "detect.enabled=true"),
+                         *_AVG, _LN, "detect.enabled=true"),
             "5ch JSON, avg pool (+ the 5ch-head column)"),
     Variant("5ch-json-xattn", ("finetune.encoder=radar", "project.channels=5",
-                               "captions.format=json", "align.pool=xattn", "teacher.grid=[8,4]"),
-            "5ch JSON, x-attn (32 queries)"),
+                               "captions.format=json", "align.pool=xattn", "teacher.grid=[8,4]",
+                               _LN), "5ch JSON, x-attn (32 queries)"),
+    # The two ablations the paper's claims C6 and C7 rest on (pipeline/claims.py).
+    Variant("5ch-json-nonorm", ("finetune.encoder=radar", "project.channels=5",
+                                "captions.format=json", *_AVG, "align.output_norm=none"),
+            "5ch JSON, avg pool, no projector output LayerNorm"),
+    Variant("5ch-json-noalign", ("finetune.encoder=radar_scratch", "project.channels=5",
+                                 "captions.format=json", *_AVG, _LN),
+            "5ch JSON, avg pool, radar encoder trained from scratch in Stage 2 (no Stage 1)"),
 )
 
 # The detection head (issue 13) is scored inside the score artifact of the captioner that shares
@@ -100,6 +108,8 @@ class VariantResult:
     key: str | None = None              # the variant's score recipe key
     scores: dict[str, Any] | None = None  # its scores.json, if computed
     error: str | None = None            # why it could not be computed (with --run)
+    frame_stats: Path | None = None     # its per-frame counts (paired comparisons, claims)
+    align: dict[str, Any] | None = None   # its align artifact's metrics (linear probes)
 
     @property
     def state(self) -> str:
@@ -169,8 +179,12 @@ def collect(req: TableRequest, variants: Sequence[Variant], *, run: bool = False
                 req.echo(f"variant {res.variant.name} failed: {e}")
                 continue
         if req.store.has("score", res.key):
-            path = req.store.load("score", res.key).file("scores.json")
-            res.scores = json.loads(path.read_text(encoding="utf-8"))
+            art = req.store.load("score", res.key)
+            res.scores = json.loads(art.file("scores.json").read_text(encoding="utf-8"))
+            stats = art.file("frame_stats.npz")
+            res.frame_stats = stats if stats.is_file() else None
+        if "align" in plans and req.store.has("align", plans["align"].key):
+            res.align = req.store.load("align", plans["align"].key).outputs.get("metrics")
     return results
 
 
@@ -253,7 +267,8 @@ def render_markdown(results: Sequence[VariantResult], req: TableRequest) -> str:
             swap = r.scores.get("swap_test") or {}
             swap_text = ("" if "changed_fraction_zeros" not in swap else
                          f"; swap test: {_fmt(swap['changed_fraction_zeros'], 2)} of captions "
-                         f"change with a zeroed input")
+                         f"change with a zeroed input, verdict: "
+                         f"{swap.get('verdict', 'no CI')}")
             lines.append(f"* **{r.variant.name}** — {r.variant.description or 'custom'}: "
                          f"`{' '.join(r.variant.overrides) or '(base config)'}` · score "
                          f"`{r.key[:12]}`{swap_text}")
@@ -344,8 +359,29 @@ def gap_table(present) -> list[str]:
     return [*lines, ""]
 
 
+def write_claims(results: Sequence[VariantResult], out_dir: Path) -> list[Path]:
+    """claims.md and claims.json (pipeline/claims.py) from the variants present."""
+    from . import claims
+
+    present = [r for r in results if r.scores is not None]
+    ci = next((r.scores.get("ci") for r in present if r.scores.get("ci")), {}) or {}
+    res = ci.get("resampling", {})
+    ev = claims.Evidence(
+        scores={r.variant.name: r.scores for r in present},
+        frame_stats={r.variant.name: r.frame_stats for r in present if r.frame_stats},
+        align={r.variant.name: r.align for r in present if r.align},
+        n_boot=int(res.get("replicates", 1000)), level=float(ci.get("level", 0.95)))
+    splits = sorted({r.scores.get("split", "test") for r in present})
+    meta = {"split": ", ".join(splits) or "?", "level": ev.level, "replicates": ev.n_boot,
+            "unit": res.get("description", "?"),
+            "sequences_per_weather": res.get("sequences_per_weather", {}),
+            "variants": {r.variant.name: r.key for r in results}}
+    return claims.write(claims.evaluate(ev), meta, out_dir)
+
+
 def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) -> list[Path]:
-    """table1.md, table1.json and (with any variant present) table1_weather.png in out_dir."""
+    """table1.md, table1.json, claims.md, claims.json and (with any variant present)
+    table1_weather.png in out_dir."""
     from stages.common.jsonl import write_json, write_text
 
     out_dir = Path(out_dir)
@@ -374,8 +410,13 @@ def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) ->
         from stages.captioning.figures import variant_weather_bars
 
         path = out_dir / "table1_weather.png"
+        cis = {r.variant.name: r.scores.get("ci", {}).get("per_weather", {}) for r in present}
+        cis.update({label: s.get("baselines_ci", {}).get("prior", {}).get("per_weather", {})
+                    for label, s in priors})
+        n_seq = {w: n for r in present for w, n in r.scores.get("sequences_per_weather", {}).items()}
         variant_weather_bars({r.variant.name: r.scores.get("per_weather", {}) for r in present},
                              {label: s.get("baselines_per_weather", {}).get("prior", {})
-                              for label, s in priors}, path)
+                              for label, s in priors}, path, cis, n_seq)
         written.append(path)
+    written += write_claims(results, out_dir)
     return written

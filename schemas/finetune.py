@@ -10,7 +10,9 @@ from .base import (BatchSize, Epochs, Fraction, ImageSize, LearningRate, Outputs
 
 
 class FinetuneConfig(Section):
-    encoder: Literal["radar", "camera"] = "radar"   # camera: the paper's unfrozen camera baseline
+    # radar: the frozen Stage 1 encoder; camera: the paper's unfrozen camera baseline;
+    # radar_scratch: Stage 1's radar encoder untrained, trained end to end here (no alignment)
+    encoder: Literal["radar", "camera", "radar_scratch"] = "radar"
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)

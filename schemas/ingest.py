@@ -14,12 +14,20 @@ PAPER_TEST = [18, 38, 42, 46]
 # the paper's 12 alone every model learns "this kind of scene has this many objects" instead of
 # counting them (decision 0068). The paper profile lists the paper's split explicitly.
 DEMO_EXTRA_TRAIN = list(range(101, 149))
+# Simulated val and test extras (fixed conditions, stages/kradar/scene.py): with the paper's four
+# test routes alone a weather is one sequence, and a CI over frames of one route says nothing
+# about the weather; test gets 3 sequences per test weather, val 9 sequences (decision 0110).
+DEMO_EXTRA_VAL = list(range(301, 307))
+DEMO_EXTRA_TEST = list(range(201, 209))
+# The paper's held-out weathers: never in Stage 1 or Stage 2 training (nor in val, which decides).
+HELDOUT_WEATHERS = ["fog", "lightsnow"]
+Weather = Literal["normal", "overcast", "fog", "rain", "sleet", "lightsnow", "heavysnow"]
 
 
 class SplitConfig(Section):
     train: list[SequenceId] = Field(default_factory=lambda: PAPER_TRAIN + DEMO_EXTRA_TRAIN)
-    val: list[SequenceId] = Field(default_factory=lambda: list(PAPER_VAL))
-    test: list[SequenceId] = Field(default_factory=lambda: list(PAPER_TEST))
+    val: list[SequenceId] = Field(default_factory=lambda: PAPER_VAL + DEMO_EXTRA_VAL)
+    test: list[SequenceId] = Field(default_factory=lambda: PAPER_TEST + DEMO_EXTRA_TEST)
 
     @model_validator(mode="after")
     def _disjoint(self) -> "SplitConfig":
@@ -46,6 +54,8 @@ class IngestConfig(Section):
     roots: list[str] = Field(default_factory=list, json_schema_extra={"recipe": "location"})
     # A sequence's key holds its own split, not the lists (docs/store.md §1.3).
     split: SplitConfig = Field(default_factory=SplitConfig, json_schema_extra={"recipe": "sequences"})
+    # Weathers a train or val sequence may not have: ingest fails naming the sequence.
+    heldout_weathers: list[Weather] = Field(default_factory=lambda: list(HELDOUT_WEATHERS))
     on_bad_frame: Literal["quarantine", "fail"] = "quarantine"
     # Tesseract geometry to expect; None: the simulate artifact's (sim) or "full" (kradar).
     geometry: Literal["full", "demo", "test"] | None = None

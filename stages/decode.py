@@ -1,6 +1,7 @@
-"""`decode`: batched greedy captions for the test split, and the paper's swap test.
+"""`decode`: batched greedy captions for the val and test splits, and the paper's swap test.
 
-`predictions.jsonl` holds `{"frame_id", "text"}` per test frame. With `swap_test`, the radar
+`predictions.jsonl` holds `{"frame_id", "text"}` per val and test frame (score picks its split:
+val decides, test reports). With `swap_test`, the radar
 input tensor is replaced by zeros (`predictions_zeros.jsonl`) and by N(0, 1) noise
 (`predictions_noise.jsonl`), the inputs being standardised, and then run through the frozen
 encoder and the trained projector as usual (the paper: "substituting zeros or random noise for
@@ -27,10 +28,11 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
 
     caps = inputs["captions"]
     fmt = caption_format(caps)
-    test = split(read_captions(caps.file("captions.jsonl"), fmt), "test")
-    if not test:
-        raise ValueError(f"{caps.file('captions.jsonl')}: no test-split captions")
-    frame_ids = [r["frame_id"] for r in test]
+    records = read_captions(caps.file("captions.jsonl"), fmt)
+    held = split(records, "val") + split(records, "test")
+    if not held:
+        raise ValueError(f"{caps.file('captions.jsonl')}: no val- or test-split captions")
+    frame_ids = [r["frame_id"] for r in held]
     captioner, tok, encoder, frames, features = load_model(inputs, vlm, frame_ids, scratch)
 
     out.mkdir(parents=True, exist_ok=True)
@@ -86,6 +88,18 @@ def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[s
         _, projector, _ = load_align(align_dir)
         encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
         features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors"))
+    elif ft_config["encoder"] == "radar_scratch":  # trained end to end in Stage 2 (no Stage 1)
+        from stages.training.checkpoint import build_align_modules
+        from stages.training.data import RadarFrames, load_stats
+
+        encoder, projector, _ = build_align_modules(
+            json.loads((align_dir / "config.json").read_text()))
+        encoder.load_state_dict(load_file(str(ft.file("encoder.safetensors"))))
+        encoder.eval()
+        project_art = inputs["project"]
+        frames = RadarFrames(project_art.path, frame_ids,
+                             load_stats(project_art.file("stats.json")))
+        features = encode(encoder, frames, "decode: encoding radar")
     else:
         from stages.training.data import CameraFrames
 

@@ -3,7 +3,9 @@
 the caption tokens, the radar tokens sitting in the image slot of the schema prompt.
 
 Camera baseline (`encoder: camera`): a camera ResNet-18 trained end to end with a fresh projector,
-no Stage 1. Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
+no Stage 1. `encoder: radar_scratch` is the same for radar: the Stage 1 architecture (from the
+align config) with fresh weights, trained end to end in Stage 2 (the paper's "without alignment"
+ablation, claim C7). Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
 gradients averaged over ranks after each backward.
 
 Because the radar encoder is frozen, its tokens are computed once per frame (cached in scratch)
@@ -63,6 +65,9 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
         if val:
             job["val_features"] = str(encode_radar(inputs, job["val_frame_ids"],
                                                    scratch / "features_val.safetensors"))
+    elif cfg.encoder == "radar_scratch":
+        job["project_dir"] = str(inputs["project"].path)
+        job["project_stats"] = str(inputs["project"].file("stats.json"))
     else:
         job["camera_frames"] = camera_records(inputs["ingest"], job["frame_ids"])
         job["val_camera_frames"] = camera_records(inputs["ingest"], job["val_frame_ids"])
@@ -93,6 +98,12 @@ def build_captioner(job: dict, trainable: bool):
     if cfg["encoder"] == "radar":
         _, projector, _ = load_align(Path(job["align_dir"]))   # Stage 1 init
         encoder, n_tokens = None, int(projector_tokens(job))
+    elif cfg["encoder"] == "radar_scratch":  # Stage 1's architecture, fresh weights
+        from stages.training.checkpoint import build_align_modules
+
+        torch.manual_seed(cfg["seed"])
+        encoder, projector, _ = build_align_modules(align_config)
+        n_tokens = encoder.n_tokens
     else:
         torch.manual_seed(cfg["seed"])
         encoder = CameraEncoder()
@@ -246,6 +257,12 @@ def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str, tok):
 
         feats = load_file(job[f"{prefix}features"])["tokens"]
         return (lambda idx: feats[idx]), targets
+    if cfg.encoder == "radar_scratch":
+        from stages.training.data import RadarFrames, load_stats
+
+        radar = RadarFrames(Path(job["project_dir"]), job[f"{prefix}frame_ids"],
+                            load_stats(Path(job["project_stats"])))
+        return (lambda idx: torch.stack([radar[i] for i in idx])), targets
     from stages.training.data import CameraFrames
 
     cams = CameraFrames(job[f"{prefix}camera_frames"], cfg.camera_size)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from schemas.ingest import IngestConfig
 
+from stages.common import heldout
 from stages.common.frames import FRAMES_FILE, read_frames  # noqa: F401 (the format's reader)
 from stages.common.jsonl import write_jsonl
 
@@ -81,6 +82,8 @@ def run_partition(cfg: IngestConfig, inputs: Mapping, name: str, out: Path,
         except KradarError as e:  # a sequence-level file is broken: none of its frames is usable
             bad(e, None)
             return
+        heldout.check(seq, cfg.split.of(seq), sequence.weather, cfg.heldout_weathers,
+                      str(path / "description.txt"))
         seen: set[str] = set()
         for label_path in reader.label_paths(path):
             frame_id = None

@@ -19,17 +19,42 @@ _CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "n_obje
 _TOKEN_NORMS = ("token_norm_projector", "token_norm_embedding")
 
 
-def read_predictions(path: Path, known: Mapping[str, dict]) -> dict[str, str]:
-    """frame_id -> generated text; InputError names file:line for unknown or repeated frames."""
-    preds: dict[str, str] = {}
+MISSING = "missing"  # parse_status of a frame of the split that the predictions file lacks
+
+
+@dataclass
+class Predictions:
+    """A predictions file read against one split's frames."""
+    texts: dict[str, str]       # frame_id -> generated text, for frames of the split
+    other_split: int = 0        # lines for frames of other splits (ignored)
+    unknown: int = 0            # lines for frame ids not in captions.jsonl (ignored)
+
+
+def read_predictions(path: Path, split_ids: Mapping[str, object] | set[str],
+                     known: Mapping[str, object] | set[str] = frozenset(),
+                     split: str = "test") -> Predictions:
+    """The lines of `path` for frames in `split_ids`; lines for other frames (of `known`, or
+    unknown) are counted and ignored. A repeated frame id is an InputError naming both lines;
+    no line for any frame of the split is an InputError too."""
+    texts: dict[str, str] = {}
+    first_line: dict[str, int] = {}
+    other = unknown = 0
     for lineno, row in read_jsonl(path, ("frame_id", "text")):
         fid = str(row["frame_id"])
-        if fid not in known:
-            raise InputError(f"{path}:{lineno}: frame_id {fid!r} is not in captions.jsonl")
-        if fid in preds:
-            raise InputError(f"{path}:{lineno}: frame_id {fid!r} appears twice")
-        preds[fid] = row["text"] if isinstance(row["text"], str) else ""
-    return preds
+        if fid in first_line:
+            raise InputError(f"{path}:{lineno}: frame_id {fid!r} appears twice (first on line "
+                             f"{first_line[fid]}); keep one prediction per frame")
+        first_line[fid] = lineno
+        if fid not in split_ids:
+            other, unknown = (other + 1, unknown) if fid in known else (other, unknown + 1)
+            continue
+        texts[fid] = row["text"] if isinstance(row["text"], str) else ""
+    if not texts:
+        raise InputError(f"{path}: no prediction for any of the {len(split_ids)} frames of the "
+                         f"{split!r} split ({other} line(s) for frames of other splits, "
+                         f"{unknown} for frame ids not in captions.jsonl); score.split picks "
+                         "the split to score")
+    return Predictions(texts, other, unknown)
 
 
 @dataclass(frozen=True)
@@ -95,14 +120,18 @@ def _gt_objects(frames: list[dict], fmt: str, top_k: int) -> list[list]:
 
 
 def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prior_text: str,
-                cfg: ScoreConfig) -> tuple[dict, list, list]:
+                cfg: ScoreConfig, missing: list[bool] | None = None) -> tuple[dict, list, list]:
     """scores.json's metric sections for generated `texts` (one per captions.jsonl row in
-    `frames`), plus the parsed GT and predicted objects. No I/O: the benchmark times this."""
+    `frames`; `missing[i]`: frame i had no prediction, scored as an empty one), plus the parsed
+    GT and predicted objects and the per-frame stats. No I/O: the benchmark times this."""
     from stages.captioning import metrics
 
     weather, seq = [f["weather"] for f in frames], [f["seq"] for f in frames]
+    missing = missing or [False] * len(frames)
     gt = _gt_objects(frames, fmt, top_k)
     pred_objs, failed, results = _parse_all(texts, fmt, top_k)
+    for i in (i for i, m in enumerate(missing) if m):  # an empty prediction, not a failed parse
+        pred_objs[i], failed[i] = [], False
     stats = metrics.frame_stats(gt, pred_objs, failed)
     scores = metrics.score_frames(stats, weather, seq)
 
@@ -111,15 +140,22 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     prior = metrics.score_frames(prior_stats, weather, seq)
     scores["baselines"] = {"prior": prior["overall"]}
     scores["baselines_per_weather"] = {"prior": prior["per_weather"]}
+    scores["sequences_per_weather"] = {w: len(s) for w, s in
+                                       metrics.sequences_by_weather(weather, seq).items()}
     if cfg.bootstrap:
         scores["ci"] = {"level": cfg.ci_level, **metrics.bootstrap_all(
             stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level)}
+        prior_ci = metrics.bootstrap_all(prior_stats, weather, seq, cfg.bootstrap, cfg.seed,
+                                         cfg.ci_level)
+        scores["baselines_ci"] = {"prior": {"overall": prior_ci["overall"],
+                                            "per_weather": prior_ci["per_weather"]}}
         scores["vs_prior"] = metrics.paired_difference(stats, prior_stats, weather, seq,
                                                        cfg.bootstrap, cfg.seed, cfg.ci_level)
     scores["format"] = fmt
-    scores["parse_status"] = {s: sum(r.status == s for r in results)
-                              for s in (parsing.OK, parsing.PARTIAL, parsing.FAILED)}
-    return scores, gt, pred_objs
+    status = [MISSING if m else r.status for r, m in zip(results, missing)]
+    scores["parse_status"] = {s: status.count(s)
+                              for s in (parsing.OK, parsing.PARTIAL, parsing.FAILED, MISSING)}
+    return scores, gt, pred_objs, stats
 
 
 def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
@@ -135,20 +171,26 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
         raise InputError(f"unknown caption format {fmt!r} (decode/captions manifest)")
     top_k = int(cap_art.outputs.get("top_k", 4))
     pred_path = Path(cfg.predictions) if cfg.predictions else decode.file("predictions.jsonl")
-    preds = read_predictions(pred_path, by_id)
-    if not preds:
-        raise InputError(f"{pred_path}: no predictions to score")
-    frames = [c for c in captions if c["frame_id"] in preds]  # captions order: deterministic
-
-    texts = [preds[f["frame_id"]] for f in frames]
+    frames = [c for c in captions if c["split"] == cfg.split]  # captions order: deterministic
+    if not frames:
+        raise InputError(f"{cap_art.file('captions.jsonl')}: no frame of the {cfg.split!r} "
+                         "split (score.split)")
+    split_ids = {f["frame_id"] for f in frames}
+    read = read_predictions(pred_path, split_ids, by_id, cfg.split)
+    preds = read.texts
+    missing = [f["frame_id"] not in preds for f in frames]
+    texts = [preds.get(f["frame_id"], "") for f in frames]
     prior = prior_caption(captions, fmt,
                           json_count=bool(cap_art.outputs.get("json_count", True)))
-    scores, gt, pred_objs = score_texts(frames, texts, fmt, top_k, prior.caption, cfg)
+    scores, gt, pred_objs, stats = score_texts(frames, texts, fmt, top_k, prior.caption, cfg,
+                                               missing)
+    scores["split"] = cfg.split
+    scores["ignored_lines"] = {"other_split": read.other_split, "unknown": read.unknown}
     scores["prior_definition"] = prior.as_json()
     if "detect" in inputs:  # the set-prediction head on the same frames (issue 13)
         scores["head"] = _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art)
     if decode is not None:
-        swap = _swap_test(decode, preds, gt, frames, fmt, top_k)
+        swap = _swap_test(decode, texts, gt, frames, stats, fmt, top_k, cfg)
         if swap:
             scores["swap_test"] = swap
         # decode's schema defaults a norm it did not measure to 0: report only measured ones
@@ -158,6 +200,7 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
             scores["token_norms"] = norms
 
     write_json(out / "scores.json", scores)
+    write_frame_stats(out / FRAME_STATS, frames, stats)
     # Named portably (docs/store.md §1.4): the decode artifact by key, a given file by name.
     source = (Path(cfg.predictions).name if cfg.predictions
               else f"decode/{decode.key[:12]}/predictions.jsonl")
@@ -171,10 +214,12 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     swap = scores.get("swap_test")
     return {"overall": _without_count(scores["overall"]),
             "prior": _without_count(scores["baselines"]["prior"]),
-            "format": fmt, "n_frames": len(frames), "parse_status": scores["parse_status"],
+            "format": fmt, "split": cfg.split, "n_frames": len(frames),
+            "parse_status": scores["parse_status"], "ignored_lines": scores["ignored_lines"],
             "prior_caption": prior.caption, "train_empty_rate": prior.train_empty_rate,
             "swap_changed_fraction": None if swap is None else
             {kind: swap[f"changed_fraction_{kind}"] for kind in ("zeros", "noise")},
+            "swap_verdict": None if swap is None else swap["verdict"],
             "head": _without_count(scores["head"]["overall"]) if "head" in scores else None}
 
 
@@ -192,29 +237,87 @@ def _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art) -> dict:
                       prior_json, top_k, cfg.bootstrap, cfg.seed, cfg.ci_level)
 
 
+
+
+FRAME_STATS = "frame_stats.npz"  # per-frame metric counts: paired comparisons across variants
+
+
+def write_frame_stats(path: Path, frames: list[dict], stats) -> None:
+    """frame_id, seq, weather and the metrics.STATS counts of every scored frame, so `pipeline
+    table` can compare two configurations on the same frames with a paired bootstrap."""
+    import numpy as np
+
+    from stages.captioning.metrics import STATS
+
+    tmp = path.with_name(f".{path.stem}.tmp.npz")
+    np.savez_compressed(tmp, stats=stats, columns=np.array(STATS),
+                        frame_id=np.array([f["frame_id"] for f in frames]),
+                        seq=np.array([str(f["seq"]) for f in frames]),
+                        weather=np.array([f["weather"] for f in frames]))
+    tmp.replace(path)
+
+
 def _without_count(m: dict) -> dict:
     return {k: v for k, v in m.items() if k != "n_frames"}
 
 
-def _swap_test(decode: Artifact, preds: dict[str, str], gt, frames, fmt, top_k) -> dict | None:
-    """Captions with the radar replaced by zeros / noise: how many change, and their F1."""
+SWAP_CHANGED_BELOW = 0.05  # fewer changed captions than this: the model ignores the radar
+DEPENDS, NOT_INFORMATIVE, IGNORES, NO_CI = ("depends on the radar", "changed but not informative",
+                                            "ignores the radar", "no CI")
+
+
+def swap_verdict(changed_fraction: float, drop_ci: list | None) -> str:
+    """One substitute's verdict: IGNORES when under 5 % of captions change; DEPENDS only when
+    the paired CI of F1(real) − F1(substitute) lies above 0; NOT_INFORMATIVE otherwise (the
+    captions change but the F1 does not reliably drop); NO_CI without a bootstrap."""
+    if changed_fraction < SWAP_CHANGED_BELOW:
+        return IGNORES
+    if not drop_ci or None in drop_ci:
+        return NO_CI
+    return DEPENDS if drop_ci[0] > 0 else NOT_INFORMATIVE
+
+
+def combined_swap_verdict(verdicts: list[str]) -> str:
+    """The captions depend on the radar only if every substitute says so."""
+    for v in (IGNORES, NO_CI, NOT_INFORMATIVE):
+        if all(x == v for x in verdicts):
+            return v
+    return DEPENDS if all(x == DEPENDS for x in verdicts) else NOT_INFORMATIVE
+
+
+def _swap_test(decode: Artifact, texts: list[str], gt, frames, stats, fmt, top_k,
+               cfg: ScoreConfig) -> dict | None:
+    """Captions with the radar replaced by zeros / noise: how many change, their F1, and the
+    paired sequence-level bootstrap CI of F1(real) − F1(substitute)."""
     from stages.captioning import metrics
 
-    out = {}
+    weather, seq = [f["weather"] for f in frames], [f["seq"] for f in frames]
+    split_ids = {f["frame_id"] for f in frames}
+    out: dict = {}
+    verdicts = []
     for kind in ("zeros", "noise"):
         path = decode.file(f"predictions_{kind}.jsonl")
         if not path.is_file():
             return None
-        swapped = read_predictions(path, preds)
-        missing = [f["frame_id"] for f in frames if f["frame_id"] not in swapped]
-        if missing:
-            raise InputError(f"{path}: no prediction for {len(missing)} scored frame(s), "
-                             f"e.g. {missing[0]!r}")
-        texts = [swapped[f["frame_id"]] for f in frames]
-        changed = sum(t.strip() != preds[f["frame_id"]].strip() for t, f in zip(texts, frames))
-        objs, failed, _ = _parse_all(texts, fmt, top_k)
-        out[f"changed_fraction_{kind}"] = changed / len(frames)
-        out[f"f1_{kind}"] = metrics.summarise(metrics.frame_stats(gt, objs, failed))["f1"]
+        swapped = read_predictions(path, split_ids, split=cfg.split).texts
+        lacking = [f["frame_id"] for f in frames if f["frame_id"] not in swapped]
+        if lacking:
+            raise InputError(f"{path}: no prediction for {len(lacking)} scored frame(s), "
+                             f"e.g. {lacking[0]!r}")
+        sw = [swapped[f["frame_id"]] for f in frames]
+        changed = sum(a.strip() != b.strip() for a, b in zip(sw, texts)) / len(frames)
+        objs, failed, _ = _parse_all(sw, fmt, top_k)
+        sw_stats = metrics.frame_stats(gt, objs, failed)
+        out[f"changed_fraction_{kind}"] = changed
+        out[f"f1_{kind}"] = metrics.summarise(sw_stats)["f1"]
+        drop = None
+        if cfg.bootstrap:
+            drop = metrics.paired_difference(stats, sw_stats, weather, seq, cfg.bootstrap,
+                                             cfg.seed, cfg.ci_level)
+            out[f"f1_drop_{kind}"] = drop
+        verdicts.append(swap_verdict(changed, drop and drop["ci"]))
+        out[f"verdict_{kind}"] = verdicts[-1]
+    out["verdict"] = combined_swap_verdict(verdicts)
     return out
 
 

@@ -16,6 +16,7 @@ ingest:
     train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47]
     val: [5, 7, 23]
     test: [18, 38, 42, 46]
+  heldout_weathers: [fog, lightsnow]  # the paper's: never in train or val (ingest checks)
   on_bad_frame: quarantine  # some tesseracts of sequences 7 and 8 are corrupt (K-Radar #76)
 
 project:

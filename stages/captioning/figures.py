@@ -67,12 +67,17 @@ def weather_bars(model: dict[str, dict], prior: dict[str, dict], path: Path,
 
 
 def variant_weather_bars(variants: dict[str, dict[str, dict]],
-                         priors: dict[str, dict[str, dict]], path: Path) -> None:
-    """Table I's per-weather chart: grouped F1 and hallucination bars, one bar per
-    configuration (colours) and per prior baseline (hatched greys), one group per weather."""
+                         priors: dict[str, dict[str, dict]], path: Path,
+                         cis: dict[str, dict[str, dict]] | None = None,
+                         n_sequences: dict[str, int] | None = None) -> None:
+    """Table I's per-weather chart (the paper's weather figure): grouped F1 and hallucination
+    bars, one bar per configuration (colours) and per prior baseline (hatched greys), one group
+    per weather; `cis[name][weather][metric]` = [lo, hi] draws error bars (sequence-level
+    bootstrap), `n_sequences` labels each weather with its number of sequences."""
     plt = _pyplot()
     colours = plt.get_cmap("tab10").colors
     greys = ("#bbbbbb", "#e0e0e0", "#888888")
+    cis = cis or {}
     series = [(name, pw, {"color": colours[i % len(colours)]})
               for i, (name, pw) in enumerate(variants.items())] + \
              [(name, pw, {"color": greys[i % len(greys)], "edgecolor": "#555555", "hatch": "//"})
@@ -81,24 +86,29 @@ def variant_weather_bars(variants: dict[str, dict[str, dict]],
     x = np.arange(len(weathers))
     width = 0.8 / max(len(series), 1)
     fig, axes = plt.subplots(2, 1, sharex=True,
-                             figsize=(max(7.0, 0.3 * len(weathers) * len(series) + 2), 6.4))
+                             figsize=(max(7.0, 0.3 * len(weathers) * len(series) + 2), 6.8))
     for ax, metric, title in ((axes[0], "f1", "Class F1 (higher is better)"),
                               (axes[1], "hallucination", "Hallucination (lower is better)")):
         for j, (name, pw, style) in enumerate(series):
             vals = [_num(pw.get(w, {}).get(metric)) for w in weathers]
+            err = np.array([_err(cis.get(name, {}).get(w, {}).get(metric), v)
+                            for w, v in zip(weathers, vals)]).T.reshape(2, len(weathers))
             offset = (j - (len(series) - 1) / 2) * width
-            bars = ax.bar(x + offset, np.nan_to_num(vals), width, label=name, **style)
-            ax.bar_label(bars, labels=["n/a" if np.isnan(v) else f"{v:.2f}" for v in vals],
-                         fontsize=6, padding=1, rotation=90)
-        ax.set_ylim(0, 1.25)
+            ax.bar(x + offset, np.nan_to_num(vals), width, label=name, yerr=err,
+                   error_kw={"elinewidth": 0.7, "capsize": 1.5, "ecolor": "#333333"}, **style)
+        ax.set_ylim(0, 1.1)
         ax.set_title(title, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
-    axes[1].set_xticks(x, [w.replace("_", " ") for w in weathers])
+    n_sequences = n_sequences or {}
+    axes[1].set_xticks(x, [w.replace("_", " ") + (f"\n({n_sequences[w]} seq.)"
+                                                  if w in n_sequences else "")
+                           for w in weathers])
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(series), 4), fontsize=8,
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(series), 5), fontsize=8,
                frameon=False)
-    fig.suptitle("Per-weather detection across configurations (Table I)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.suptitle("Per weather across configurations (error bars: 95 % CI, sequences resampled)",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0.09, 1, 1))
     _save(fig, path)
     plt.close(fig)
 

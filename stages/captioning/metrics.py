@@ -2,7 +2,8 @@
 
 Each frame reduces to a row of additive counts (`STATS`); every metric is a ratio of column
 sums, so overall / per-weather / per-sequence scores and bootstrap replicates are all one matrix
-product over the same per-frame table.
+product over the same per-frame table. CIs resample *sequences* (stratified by weather), then
+frames within them: frames of one route are not independent draws of a weather (decision 0110).
 """
 from __future__ import annotations
 
@@ -145,12 +146,9 @@ def _natural(s: str):
 
 def stratum_replicates(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
                        block: int = 100) -> dict[str, np.ndarray]:
-    """Bootstrap replicate sums per stratum: {stratum: (n_boot × len(STATS))}.
-
-    Each replicate resamples a stratum's frames with replacement, keeping its size. Strata are
-    drawn independently, so the replicate of any union of strata (a weather, everything) is
-    the sum of its strata's replicates: one resampling pass serves every grouping.
-    """
+    """Bootstrap replicate sums per stratum: {stratum: (n_boot × width)}, each replicate
+    resampling a stratum's frames (rows) with replacement, keeping its size. The per-sequence
+    CIs use it with strata = sequences: frame-to-frame variation within one route."""
     rng = np.random.default_rng(seed)
     strata = np.asarray([str(x) for x in strata])
     out = {}
@@ -164,7 +162,60 @@ def stratum_replicates(stats: np.ndarray, strata: Sequence, n_boot: int, seed: i
             w = np.bincount((np.arange(b)[:, None] * n + draws).ravel(),
                             minlength=b * n).reshape(b, n)
             reps.append(w @ part)
-        out[name] = np.concatenate(reps) if reps else np.zeros((0, len(STATS)))
+        out[name] = np.concatenate(reps) if reps else np.zeros((0, stats.shape[1]))
+    return out
+
+
+RESAMPLING = ("sequences, stratified by weather (each replicate draws as many sequences of a "
+              "weather as it has, with replacement), then frames within each drawn sequence")
+
+
+def sequences_by_weather(weather: Sequence, seq: Sequence) -> dict[str, list[str]]:
+    """{weather: [its sequences]} (natural order); a sequence with two weathers is an error."""
+    weather_of: dict[str, str] = {}
+    for s, w in zip(seq, weather):
+        s, w = str(s), str(w)
+        if weather_of.setdefault(s, w) != w:
+            raise ValueError(f"sequence {s} has frames of two weathers ({weather_of[s]!r}, {w!r})")
+    out: dict[str, list[str]] = {}
+    for s in sorted(weather_of, key=_natural):
+        out.setdefault(weather_of[s], []).append(s)
+    return {w: out[w] for w in sorted(out, key=_natural)}
+
+
+def sequence_replicates(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int,
+                        seed: int, block: int = 100) -> dict[str, np.ndarray]:
+    """Two-stage bootstrap replicate sums per weather: {weather: (n_boot × width)}.
+
+    The unit resampled is the sequence (a route): within each weather, a replicate draws as many
+    of its sequences as it has, with replacement, and within each drawn sequence as many of its
+    frames as it has, with replacement (a sequence drawn twice gets two frame draws). Weathers
+    are drawn independently, so the replicate of everything is the sum over weathers. With one
+    sequence of a weather, its interval only reflects frames of that one route."""
+    rng = np.random.default_rng(seed)
+    seq_labels = np.asarray([str(s) for s in seq])
+    groups = sequences_by_weather(weather, seq)
+    rows = {s: np.flatnonzero(seq_labels == s) for ss in groups.values() for s in ss}
+    out = {}
+    for w, members in groups.items():
+        k = len(members)
+        reps = []
+        for start in range(0, n_boot, block):
+            b = min(block, n_boot - start)
+            picks = rng.integers(0, k, size=(b, k))
+            mult = np.bincount((np.arange(b)[:, None] * k + picks).ravel(),
+                               minlength=b * k).reshape(b, k)
+            acc = np.zeros((b, stats.shape[1]))
+            for j, s in enumerate(members):
+                part = stats[rows[s]]
+                n, m = part.shape[0], mult[:, j]
+                if not m.any():
+                    continue
+                rep = np.repeat(np.arange(b), m * n)
+                draws = rng.integers(0, n, size=rep.size)
+                acc += np.bincount(rep * n + draws, minlength=b * n).reshape(b, n) @ part
+            reps.append(acc)
+        out[w] = np.concatenate(reps) if reps else np.zeros((0, stats.shape[1]))
     return out
 
 
@@ -178,44 +229,40 @@ def intervals(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list
     return out
 
 
-def bootstrap(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
+def bootstrap(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
               level: float = 0.95) -> dict[str, list[float | None]]:
-    """Percentile CIs over all frames, resampled *within each stratum* (sequence)."""
-    reps = stratum_replicates(stats, strata, n_boot, seed)
-    return intervals(sum(reps.values(), np.zeros((n_boot, len(STATS)))), level)
-
-
-def _per_weather(reps: dict[str, np.ndarray], weather: Sequence, seq: Sequence) -> dict:
-    """Per-sequence replicate sums added up per weather (each sequence has one weather)."""
-    weather_of = {str(s): str(w) for s, w in zip(seq, weather)}
-    out: dict[str, np.ndarray] = {}
-    for s, r in reps.items():
-        out[weather_of[s]] = out.get(weather_of[s], 0) + r
-    return out
+    """Percentile CIs over all frames from the sequence-level bootstrap."""
+    reps = sequence_replicates(stats, weather, seq, n_boot, seed)
+    return intervals(sum(reps.values(), np.zeros((n_boot, stats.shape[1]))), level)
 
 
 def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
                   level: float = 0.95) -> dict[str, dict]:
-    """CIs overall, per weather and per sequence from one sequence-stratified resampling."""
-    reps = stratum_replicates(stats, seq, n_boot, seed)
-    per_weather = _per_weather(reps, weather, seq)
-    total = sum(reps.values(), np.zeros((n_boot, len(STATS))))
-    return {"overall": intervals(total, level),
-            "per_weather": {w: intervals(per_weather[w], level)
-                            for w in sorted(per_weather, key=_natural)},
-            "per_sequence": {s: intervals(r, level) for s, r in reps.items()}}
+    """CIs overall and per weather from one sequence-level resampling (`sequence_replicates`),
+    per sequence from frames within it; `resampling` names the unit and the counts."""
+    reps = sequence_replicates(stats, weather, seq, n_boot, seed)
+    total = sum(reps.values(), np.zeros((n_boot, stats.shape[1])))
+    frames = stratum_replicates(stats, seq, n_boot, seed + 1)
+    groups = sequences_by_weather(weather, seq)
+    return {"resampling": {"unit": "sequence", "strata": "weather", "within": "frames",
+                           "replicates": n_boot, "description": RESAMPLING,
+                           "sequences_per_weather": {w: len(s) for w, s in groups.items()}},
+            "overall": intervals(total, level),
+            "per_weather": {w: intervals(r, level) for w, r in reps.items()},
+            "per_sequence": {s: intervals(r, level) for s, r in frames.items()}}
 
 
 def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, seq: Sequence,
                       n_boot: int, seed: int, level: float = 0.95,
                       metric: str = "f1") -> dict:
-    """`metric`(stats) − `metric`(other) on the same frames, with a *paired* bootstrap: every
-    replicate resamples one set of frames (stratified by sequence) for both, so the interval
-    is of the difference itself, not two intervals compared (the prior's F1 is an estimate
-    too). Overall and per weather: {"diff", "ci", "p_better"}, p_better = the share of
-    replicates in which `stats` scores higher."""
+    """`metric`(stats) − `metric`(other) on the same frames, with a *paired* sequence-level
+    bootstrap: every replicate resamples one set of sequences and frames (`sequence_replicates`)
+    for both, so the interval is of the difference itself, not two intervals compared (the
+    other's figure is an estimate too). Overall and per weather: {"diff", "ci", "p_better"},
+    p_better = the share of replicates in which `stats` scores higher."""
     width = stats.shape[1]
-    reps = stratum_replicates(np.concatenate([stats, other], axis=1), seq, n_boot, seed)
+    reps = sequence_replicates(np.concatenate([stats, other], axis=1), weather, seq, n_boot,
+                               seed)
     labels = np.asarray([str(w) for w in weather])
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
 
@@ -230,11 +277,9 @@ def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, s
                 "p_better": float((d > 0).mean()) if d.size else None}
 
     total = sum(reps.values(), np.zeros((n_boot, 2 * width)))
-    per_weather = _per_weather(reps, weather, seq)
-    return {"metric": metric, "level": level,
+    return {"metric": metric, "level": level, "unit": "sequence",
             **compare(np.ones(len(labels), bool), total),
-            "per_weather": {w: compare(labels == w, per_weather[w])
-                            for w in sorted(per_weather, key=_natural)}}
+            "per_weather": {w: compare(labels == w, r) for w, r in reps.items()}}
 
 
 def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
@@ -243,6 +288,7 @@ def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
             "per_sequence": by_group(stats, seq)}
 
 
-__all__ = ["STATS", "METRICS", "frame_stats", "summarise", "by_group", "bootstrap",
-           "bootstrap_all", "stratum_replicates", "intervals", "score_frames",
-           "metrics_from_sums", "paired_difference"]
+__all__ = ["STATS", "METRICS", "RESAMPLING", "frame_stats", "summarise", "by_group",
+           "bootstrap", "bootstrap_all", "stratum_replicates", "sequence_replicates",
+           "sequences_by_weather", "intervals", "score_frames", "metrics_from_sums",
+           "paired_difference"]

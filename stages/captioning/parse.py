@@ -178,23 +178,32 @@ def _json_object(d: dict) -> tuple[ParsedObject | None, bool]:
 
 
 def _strict(text: str):
-    """The caption as one JSON value (dict or list) between its outermost brackets, or None."""
+    """(value, is_json): the caption as one JSON value (dict or list) between its outermost
+    brackets, else as a Python literal (is_json False), else (None, False)."""
     starts = [i for i in (text.find("{"), text.find("[")) if i >= 0]
     if not starts:
-        return None
+        return None, False
     start = min(starts)
     end = text.rfind("}" if text[start] == "{" else "]")
     if end < start:
-        return None
+        return None, False
     try:
-        return json.loads(text[start:end + 1])
+        return json.loads(text[start:end + 1]), True
     except (ValueError, RecursionError):
-        return None
+        pass
+    # Python-style literals ({'objects': []}): their meaning is plain. literal_eval evaluates
+    # literals only (no names, no calls); the text is already capped at MAX_TEXT.
+    import ast
+    try:
+        value = ast.literal_eval(text[start:end + 1])
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        return None, False
+    return (value, False) if isinstance(value, (dict, list)) else (None, False)
 
 
 def parse_json(text: str) -> Parsed:
     res = Parsed()
-    value = _strict(text)
+    value, is_json = _strict(text)
     if isinstance(value, dict) and isinstance(value.get("objects"), list):
         items, clean = value["objects"], True
         res.count = to_count(_first(value, _COUNT_KEYS))
@@ -219,6 +228,9 @@ def parse_json(text: str) -> Parsed:
         return res
     if not clean:
         res.issues.append("not valid JSON (truncated or malformed); complete objects recovered")
+    elif not is_json:
+        res.issues.append("a Python literal, not JSON (single quotes); read as such")
+        clean = False
     if not complete:
         res.issues.append("an object has an unknown class or lacks range/azimuth")
     res.status = OK if clean and complete else PARTIAL

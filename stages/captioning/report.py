@@ -5,7 +5,6 @@ from __future__ import annotations
 ROWS = (("Class F1", "f1", 3), ("Precision", "precision", 3), ("Recall", "recall", 3),
         ("Range MAE (m)", "range_mae", 1), ("Bearing acc.", "bearing_acc", 3),
         ("Azimuth MAE (°)", "azimuth_mae", 1), ("Hallucination", "hallucination", 3))
-SWAP_WARN_BELOW = 0.05  # a changed fraction under this means the radar barely matters
 
 
 def _fmt(v, digits: int) -> str:
@@ -22,9 +21,18 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
     o, p = scores["overall"], scores["baselines"]["prior"]
     ci = scores.get("ci", {}).get("overall", {})
     pct = f"{level * 100:g}%"
+    split = scores.get("split", "test")
+    res = scores.get("ci", {}).get("resampling")
+    ignored = scores.get("ignored_lines") or {}
     lines = [
         "# Caption-as-detection scores", "",
-        f"Format: **{fmt}** · frames scored: **{o['n_frames']}** · predictions: `{source}`", "",
+        f"Split: **{split}** · format: **{fmt}** · frames scored: **{o['n_frames']}** · "
+        f"sequences: **{len(scores.get('per_sequence', {}))}** · predictions: `{source}`", "",
+        *([f"Predictions lines ignored (not {split} frames): {ignored.get('other_split', 0)} of "
+           f"other splits, {ignored.get('unknown', 0)} unknown frame ids.", ""]
+          if any(ignored.values()) else []),
+        f"CIs: {res['replicates']} bootstrap replicates resampling {res['description']}."
+        if res else "CIs: none (score.bootstrap: 0).", "",
         f"Ground truth = the `{fmt}` captions (closest top-k objects in the FOV), parsed like "
         "the predictions. Metric definitions: docs/captions.md.", "",
         f"## Detection metrics (layout of the paper's Table I; model column: {pct} bootstrap CI)",
@@ -34,25 +42,32 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
     ps = scores.get("parse_status", {})
     lines += [f"| Parse failures | {_fmt(o['parse_failure_rate'], 3)} "
               f"(ok {ps.get('ok', 0)}, partial {ps.get('partial', 0)}, "
-              f"failed {ps.get('failed', 0)}) | {_fmt(p['parse_failure_rate'], 3)} |", "",
+              f"failed {ps.get('failed', 0)}, missing {ps.get('missing', 0)}) | "
+              f"{_fmt(p['parse_failure_rate'], 3)} |", "",
+              *([f"{ps['missing']} frame(s) of the split had no line in the predictions file: "
+                 "scored as empty predictions (counted `missing`).", ""]
+                if ps.get("missing") else []),
               *_prior_note(scores.get("prior_definition")), "",
               *_versus_prior(o.get("f1"), p.get("f1"), scores.get("vs_prior"), pct),
               "## Per weather", "",
-              "| Weather | Frames | F1 | Precision | Recall | Range MAE | Bearing acc. | "
-              "Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| Weather | Sequences | Frames | F1 | Precision | Recall | Range MAE | "
+              "Bearing acc. | Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     wci = scores.get("ci", {}).get("per_weather", {})
     prior_w = scores.get("baselines_per_weather", {}).get("prior", {})
+    n_seq = scores.get("sequences_per_weather", {})
     for w, m in scores["per_weather"].items():
         pw = prior_w.get(w, {})
         lines.append(
-            f"| {w} | {m['n_frames']} | {_fmt(m['f1'], 3)}{_ci(wci.get(w, {}).get('f1'), 3)} | "
+            f"| {w} | {n_seq.get(w, '?')} | {m['n_frames']} | {_fmt(m['f1'], 3)}{_ci(wci.get(w, {}).get('f1'), 3)} | "
             f"{_fmt(m['precision'], 3)} | {_fmt(m['recall'], 3)} | {_fmt(m['range_mae'], 1)} | "
             f"{_fmt(m['bearing_acc'], 3)} | {_fmt(m['azimuth_mae'], 1)} | "
             f"{_fmt(m['hallucination'], 3)} | {_fmt(pw.get('f1'), 3)} | "
             f"{_fmt(pw.get('hallucination'), 3)} |")
-    lines += ["", "Per-weather CIs resample frames within each sequence; with one sequence per "
-              "weather they reflect frame-to-frame variation on one route, not across routes.",
+    few = [w for w, k in n_seq.items() if k < 3]
+    lines += ["", "Per-weather CIs resample the weather's sequences, then frames within them."
+              + (f" **{', '.join(few)}: fewer than 3 sequences** — the interval mostly reflects "
+                 "frames of the same route(s) and says little about the weather." if few else ""),
               "", "## Per sequence", "", "| Sequence | Frames | F1 | Hallucination |",
               "|---|---|---|---|"]
     for s, m in scores["per_sequence"].items():
@@ -109,18 +124,29 @@ def _versus_prior(f1, prior_f1, paired: dict | None, pct: str) -> list[str]:
 def _swap_section(swap: dict | None) -> list[str]:
     if not swap:
         return ["Not run: the predictions did not come with swap-test predictions."]
-    lines = ["| Radar input | Changed captions | F1 |", "|---|---|---|",
-             f"| all zeros | {_fmt(swap['changed_fraction_zeros'], 3)} | "
-             f"{_fmt(swap['f1_zeros'], 3)} |",
-             f"| Gaussian noise | {_fmt(swap['changed_fraction_noise'], 3)} | "
-             f"{_fmt(swap['f1_noise'], 3)} |", ""]
-    low = [k for k in ("changed_fraction_zeros", "changed_fraction_noise")
-           if swap[k] is not None and swap[k] < SWAP_WARN_BELOW]
-    if low:
-        lines.append(f"> **WARNING — THE CAPTIONS DO NOT DEPEND ON THE RADAR.** Replacing the "
-                     f"radar input changed under {SWAP_WARN_BELOW:.0%} of the captions "
-                     f"({', '.join(low)}). The model is generating from its language prior; "
-                     "its scores measure the prior, not radar perception.")
+    lines = ["| Radar input | Changed captions | F1 | F1(real) − F1(this) [CI] | Verdict |",
+             "|---|---|---|---|---|"]
+    for kind, label in (("zeros", "all zeros"), ("noise", "Gaussian noise")):
+        drop = swap.get(f"f1_drop_{kind}") or {}
+        ci = drop.get("ci")
+        diff = "—" if drop.get("diff") is None else f"{drop['diff']:+.3f}"
+        ci_text = "" if not ci or None in ci else f" [{ci[0]:+.3f}, {ci[1]:+.3f}]"
+        lines.append(f"| {label} | {_fmt(swap[f'changed_fraction_{kind}'], 3)} | "
+                     f"{_fmt(swap[f'f1_{kind}'], 3)} | {diff}{ci_text} | "
+                     f"{swap.get(f'verdict_{kind}', '?')} |")
+    verdict = swap.get("verdict")
+    lines.append("")
+    if verdict == "depends on the radar":
+        lines.append("**The captions depend on the radar**: with either substitute input the F1 "
+                     "drops, and the paired CI of the drop excludes 0.")
+    elif verdict == "ignores the radar":
+        lines.append("> **WARNING — THE CAPTIONS DO NOT DEPEND ON THE RADAR.** Replacing the "
+                     "radar input changes under 5 % of the captions: the model generates from "
+                     "its language prior, and its scores measure the prior, not radar perception.")
+    elif verdict == "changed but not informative":
+        lines.append("> **WARNING — CHANGED BUT NOT INFORMATIVE.** The captions change when the "
+                     "radar input is replaced, but the F1 does not drop reliably (a paired CI "
+                     "includes 0 or lies below it): the captions carry little radar information.")
     else:
-        lines.append("Captions change when the radar input is replaced: they depend on it.")
+        lines.append("No verdict: no bootstrap CI of the F1 drop (score.bootstrap: 0).")
     return lines

@@ -110,12 +110,33 @@ def random_conditions(rng: np.random.Generator, seq: int, weathers: tuple[str, .
                       str(rng.choice(weathers)), float(rng.uniform(*density)))
 
 
+# The demo's extra test sequences: with them every test weather of the paper has 3 routes (the
+# paper's one + 2), so a claim about a weather rests on several sequences (decision 0110).
+DEMO_TEST_SEQUENCES: dict[int, tuple[str, str, str, float]] = {
+    201: ("highway", "night", "normal", 2.5), 202: ("alleyway", "day", "normal", 3.0),
+    203: ("urban", "night", "fog", 2.5), 204: ("highway", "day", "fog", 2.0),
+    205: ("highway", "night", "lightsnow", 2.0), 206: ("mountain", "day", "lightsnow", 1.5),
+    207: ("urban", "day", "heavysnow", 3.0), 208: ("mountain", "night", "heavysnow", 1.5),
+}
+# Extra val sequences, in training weathers only: val decides, so it must not see a test one.
+DEMO_VAL_SEQUENCES: dict[int, tuple[str, str, str, float]] = {
+    301: ("highway", "day", "normal", 4.0), 302: ("mountain", "day", "sleet", 1.5),
+    303: ("urban", "night", "heavysnow", 2.5), 304: ("highway", "night", "rain", 2.0),
+    305: ("university", "day", "overcast", 2.5), 306: ("urban", "day", "normal", 3.0),
+}
+# Weathers of the seeded extra (train) sequences: never the paper's held-out fog and light snow
+# (heavy snow stays in training, as sequence 47 is in the paper's Table II).
+TRAIN_WEATHERS = ("normal", "overcast", "rain", "sleet", "heavysnow")
+
+
 def conditions(seq: int, seed: int) -> Conditions:
-    """Table II for the paper's sequences; other ids get seeded conditions (decision 0024)."""
-    if seq in PAPER_SEQUENCES:
-        return Conditions(seq, *PAPER_SEQUENCES[seq])
-    return random_conditions(np.random.default_rng([seed, seq, 7]), seq,
-                             ("normal", "overcast", "rain", "fog", "lightsnow"), (0.5, 6.0))
+    """Table II for the paper's sequences, the tables above for the demo's val/test extras;
+    other ids get seeded conditions in training weathers (decision 0024)."""
+    fixed = PAPER_SEQUENCES.get(seq) or DEMO_TEST_SEQUENCES.get(seq) or DEMO_VAL_SEQUENCES.get(seq)
+    if fixed:
+        return Conditions(seq, *fixed)
+    return random_conditions(np.random.default_rng([seed, seq, 7]), seq, TRAIN_WEATHERS,
+                             (0.5, 6.0))
 
 
 @dataclass

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..common.progress import track
 from . import camera
-from schemas.ingest import DEMO_EXTRA_TRAIN
+from schemas.ingest import DEMO_EXTRA_TEST, DEMO_EXTRA_TRAIN, DEMO_EXTRA_VAL
 
 from .geometry import Geometry
 from .geometry import geometry as get_geometry
@@ -60,7 +60,8 @@ def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
     `workers` > 1 simulates sequences in parallel processes; the files do not depend on it.
     """
     geo = get_geometry(geometry)
-    seqs = (sorted(PAPER_SEQUENCES) + DEMO_EXTRA_TRAIN if sequences is None
+    seqs = (sorted([*PAPER_SEQUENCES, *DEMO_EXTRA_TRAIN, *DEMO_EXTRA_TEST, *DEMO_EXTRA_VAL])
+            if sequences is None
             else sorted(set(sequences)))
     extra_frames = frames_per_sequence if extra_frames is None else extra_frames
     if frames_per_sequence < 1 or extra_frames < 1:

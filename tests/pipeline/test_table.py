@@ -109,8 +109,9 @@ def test_split_and_parse_variants():
         with pytest.raises(PipelineError, match="--variant"):
             parse_variant(bad)
     assert [v.name for v in PAPER_VARIANTS] == ["camera", "5ch-prose", "66ch-prose",
-                                                "5ch-json", "5ch-json-xattn"]
-    assert "teacher.grid=[8,4]" in PAPER_VARIANTS[-1].overrides
+                                                "5ch-json", "5ch-json-xattn", "5ch-json-nonorm",
+                                                "5ch-json-noalign"]
+    assert "teacher.grid=[8,4]" in PAPER_VARIANTS[4].overrides
 
 
 def test_paper_variants_validate_against_the_real_config(tmp_path):
@@ -132,10 +133,14 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
             for sets in ([], list(PAPER_VARIANTS[3].overrides))]
     upstream = [{n: k for n, k in ks.items() if n not in ("detect", "score")} for ks in keys]
     assert upstream[0] == upstream[1] and "detect" in keys[1] and "detect" not in keys[0]
-    xattn = load_config(None, list(PAPER_VARIANTS[-1].overrides), model=table.config_model)
+    xattn = load_config(None, list(PAPER_VARIANTS[4].overrides), model=table.config_model)
     assert (xattn.config.align.pool, tuple(xattn.config.teacher.grid)) == ("xattn", (8, 4))
     assert TableRequest(sets=["a.b=1"], store=Store("/tmp/s")).run_command(
-        PAPER_VARIANTS[-1]).endswith("-s align.pool=xattn -s 'teacher.grid=[8,4]' --store /tmp/s")
+        PAPER_VARIANTS[4]).endswith("-s align.pool=xattn -s 'teacher.grid=[8,4]' -s "
+                                    "align.output_norm=layernorm --store /tmp/s")
+    nonorm, noalign = (load_config(None, list(v.overrides), model=table.config_model).config
+                       for v in PAPER_VARIANTS[5:])
+    assert nonorm.align.output_norm == "none" and noalign.finetune.encoder == "radar_scratch"
 
 
 def test_missing_then_run_shares_upstream(req, tmp_path):
@@ -162,7 +167,13 @@ def test_table_markdown_json_and_chart(req, tmp_path):
     assert results[-1].state == "failed" and "told to fail" in results[-1].error
     out = tmp_path / "out"
     written = write(results, req, out)
-    assert [p.name for p in written] == ["table1.md", "table1.json", "table1_weather.png"]
+    assert [p.name for p in written] == ["table1.md", "table1.json", "table1_weather.png",
+                                         "claims.md", "claims.json"]
+    claims = json.loads((out / "claims.json").read_text())
+    assert [c["id"] for c in claims["claims"]] == [f"C{i}" for i in range(1, 8)]
+    # the fixture's variants have none of the paper's names: every claim says what it lacks
+    assert {c["verdict"] for c in claims["claims"]} == {"inconclusive"}
+    assert "not computed" in (out / "claims.md").read_text()
     md = (out / "table1.md").read_text()
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in md.splitlines() if line.startswith("| ")}

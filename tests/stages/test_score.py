@@ -14,7 +14,8 @@ from stages.common.jsonl import InputError
 
 KEYS = {"f1", "precision", "recall", "range_mae", "bearing_acc", "azimuth_mae", "hallucination",
         "parse_failure_rate", "n_frames"}
-SEQS = {1: ("train", "normal"), 38: ("test", "fog"), 46: ("test", "heavy_snow")}
+SEQS = {1: ("train", "normal"), 5: ("val", "normal"), 38: ("test", "fog"),
+        46: ("test", "heavy_snow")}
 
 
 def _objects(seq, i):
@@ -48,7 +49,7 @@ def fixture(tmp_path_factory):
                            "objects": _objects(seq, i)})
     (root / "ingest").mkdir()
     _write_jsonl(root / "ingest" / "frames.jsonl", frames)
-    ingest = Artifact("ingest", "a" * 64, root / "ingest", {"outputs": {"n_frames": 12}})
+    ingest = Artifact("ingest", "a" * 64, root / "ingest", {"outputs": {"n_frames": 16}})
 
     (root / "captions").mkdir()
     cap_out = captions.run(CaptionsConfig(format="json"), {"ingest": ingest},
@@ -56,7 +57,7 @@ def fixture(tmp_path_factory):
     cap = Artifact("captions", "b" * 64, root / "captions", {"outputs": cap_out})
 
     parts = {}
-    for seq in (38, 46):
+    for seq in (5, 38, 46):
         g = zarr.open_group(str(root / "project" / "parts" / str(seq) / "radar.zarr"), mode="w")
         rng_m, az = np.linspace(0, 60, 24), np.linspace(-60, 60, 20)
         radar = np.random.default_rng(seq).normal(size=(4, 5, 24, 20)).astype(np.float32)
@@ -75,6 +76,8 @@ def fixture(tmp_path_factory):
     preds = [{"frame_id": c["frame_id"], "text": c["json"]} for c in test]
     preds[1]["text"] = "```json\n" + test[1]["json"][:-25] + "\n```"   # truncated, fenced
     preds[2]["text"] = "I cannot tell."                                 # a parse failure
+    # decode writes val frames too (score.split picks): perfect captions there
+    preds += [{"frame_id": c["frame_id"], "text": c["json"]} for c in caps if c["split"] == "val"]
     (root / "decode").mkdir()
     _write_jsonl(root / "decode" / "predictions.jsonl", preds)
     _write_jsonl(root / "decode" / "predictions_zeros.jsonl", preds)   # radar ignored
@@ -91,12 +94,18 @@ def test_score_end_to_end(fixture, tmp_path):
     outputs = score.run(ScoreConfig(bootstrap=200, qualitative_per_weather=1), inputs, tmp_path,
                         root / "scratch")
     assert {p.name for p in tmp_path.iterdir()} == {"scores.json", "report.md", "weather.png",
-                                                    "qualitative.png"}
+                                                    "qualitative.png", "frame_stats.npz"}
+    saved = np.load(tmp_path / "frame_stats.npz")
+    assert saved["stats"].shape == (8, len(saved["columns"])) and saved["seq"][0] == "38"
     s = json.loads((tmp_path / "scores.json").read_text())
     assert set(s["overall"]) == KEYS and set(s["baselines"]["prior"]) == KEYS
     assert s["overall"]["n_frames"] == 8
     assert s["overall"]["parse_failure_rate"] == pytest.approx(1 / 8)
-    assert s["parse_status"] == {"ok": 6, "partial": 1, "failed": 1}
+    assert s["parse_status"] == {"ok": 6, "partial": 1, "failed": 1, "missing": 0}
+    assert s["split"] == "test" and s["ignored_lines"] == {"other_split": 4, "unknown": 0}
+    assert s["ci"]["resampling"]["unit"] == "sequence"
+    assert set(s["baselines_ci"]["prior"]["per_weather"]) == {"fog", "heavy_snow"}
+    assert s["ci"]["resampling"]["sequences_per_weather"] == {"fog": 1, "heavy_snow": 1}
     assert 0.5 < s["overall"]["f1"] < 1 and s["overall"]["hallucination"] == 0.0
     assert s["overall"]["range_mae"] == 0.0 and s["overall"]["azimuth_mae"] == 0.0
     assert set(s["per_weather"]) == {"fog", "heavy_snow"} and set(s["per_sequence"]) == {"38",
@@ -118,12 +127,19 @@ def test_score_end_to_end(fixture, tmp_path):
     assert lo <= s["overall"]["f1"] <= hi
     assert s["swap_test"]["changed_fraction_zeros"] == 0.0
     assert s["swap_test"]["changed_fraction_noise"] == 1.0 and s["swap_test"]["f1_noise"] == 0.0
+    assert s["swap_test"]["verdict_zeros"] == "ignores the radar"
+    drop = s["swap_test"]["f1_drop_noise"]
+    assert drop["diff"] == pytest.approx(s["overall"]["f1"]) and drop["ci"][0] > 0
+    assert s["swap_test"]["verdict_noise"] == "depends on the radar"
+    assert s["swap_test"]["verdict"] == "changed but not informative"  # not both substitutes
     assert s["token_norms"] == {"token_norm_projector": 42.0, "token_norm_embedding": 0.7}
     assert outputs["n_frames"] == 8 and outputs["swap_changed_fraction"]["zeros"] == 0.0
 
     report = (tmp_path / "report.md").read_text()
     assert "| Class F1 |" in report and "| Hallucination |" in report
-    assert "CAPTIONS DO NOT DEPEND ON THE RADAR" in report
+    assert "CHANGED BUT NOT INFORMATIVE" in report and "Split: **test**" in report
+    assert "resampling sequences, stratified by weather" in report
+    assert "fewer than 3 sequences" in report
     assert "| heavy_snow |" in report and "ratio: **60.00**" in report
     assert "(sedan: 3 of 4 train frames)" in report and "empty caption: 25.0%" in report
 
@@ -133,31 +149,71 @@ def test_score_end_to_end(fixture, tmp_path):
             assert im.width > 300 and im.height > 200
 
 
-def test_score_user_predictions_file(fixture, tmp_path):
+def test_score_val_split_same_report(fixture, tmp_path):
     root, inputs = fixture
+    outputs = score.run(ScoreConfig(split="val", bootstrap=50, qualitative_per_weather=1),
+                        inputs, tmp_path, root / "scratch")
+    s = json.loads((tmp_path / "scores.json").read_text())
+    assert s["split"] == "val" and outputs["split"] == "val"
+    assert s["overall"]["n_frames"] == 4 and set(s["per_sequence"]) == {"5"}
+    assert s["overall"]["f1"] == 1.0  # the perfect val captions, not the test ones
+    assert s["ignored_lines"] == {"other_split": 8, "unknown": 0}
+    assert "Split: **val**" in (tmp_path / "report.md").read_text()
+
+
+def test_score_user_predictions_file_scores_the_split(fixture, tmp_path):
+    """A file with half the test frames scores every test frame; the rest count as missing."""
+    root, inputs = fixture
+    caps = [json.loads(x) for x in (root / "captions" / "captions.jsonl").read_text().split("\n")
+            if x]
+    test = [c for c in caps if c["split"] == "test"]
     user = tmp_path / "mine.jsonl"
-    _write_jsonl(user, [{"frame_id": "38/00001", "text": "There are no objects."}])
+    _write_jsonl(user, [{"frame_id": c["frame_id"], "text": c["prose"]} for c in test[::2]]
+                 + [{"frame_id": caps[0]["frame_id"], "text": "x"},   # a train frame
+                    {"frame_id": "77/00001", "text": "x"}])           # in no split
     out = tmp_path / "out"
     out.mkdir()
     no_decode = {k: v for k, v in inputs.items() if k != "decode"}
-    score.run(ScoreConfig(predictions=str(user), format="prose", bootstrap=0,
-                          qualitative_per_weather=1), no_decode, out, root / "scratch")
+    outputs = score.run(ScoreConfig(predictions=str(user), format="prose", bootstrap=0,
+                                    qualitative_per_weather=1), no_decode, out, root / "scratch")
     s = json.loads((out / "scores.json").read_text())
-    assert s["overall"]["n_frames"] == 1 and s["overall"]["recall"] == 0.0
+    assert s["overall"]["n_frames"] == 8
+    assert s["parse_status"] == {"ok": 4, "partial": 0, "failed": 0, "missing": 4}
+    assert s["overall"]["parse_failure_rate"] == 0.0  # missing is empty, not a parse failure
+    assert s["overall"]["precision"] == 1.0 and 0 < s["overall"]["recall"] < 1
+    assert s["ignored_lines"] == {"other_split": 1, "unknown": 1}
+    assert outputs["parse_status"]["missing"] == 4
     assert s["format"] == "prose" and "swap_test" not in s and "ci" not in s
-    assert "Not run" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Not run" in report and "missing 4" in report and "1 unknown" in report
 
 
-def test_score_rejects_unknown_and_repeated_frames(fixture, tmp_path):
+def test_score_rejects_repeated_and_unmatched_frames(fixture, tmp_path):
     root, inputs = fixture
     bad = tmp_path / "bad.jsonl"
-    _write_jsonl(bad, [{"frame_id": "38/00001", "text": ""}, {"frame_id": "99/1", "text": ""}])
     cfg = ScoreConfig(predictions=str(bad), bootstrap=0)
-    with pytest.raises(InputError, match=r"bad\.jsonl:2: frame_id '99/1' is not in"):
+    _write_jsonl(bad, [{"frame_id": "38/00001", "text": ""}, {"frame_id": "5/00000", "text": ""},
+                       {"frame_id": "38/00001", "text": ""}])
+    with pytest.raises(InputError, match=r"bad\.jsonl:3: frame_id '38/00001' appears twice "
+                                         r"\(first on line 1\)"):
         score.run(cfg, inputs, tmp_path, root / "scratch")
-    _write_jsonl(bad, [{"frame_id": "38/00001", "text": ""}] * 2)
-    with pytest.raises(InputError, match=r"bad\.jsonl:2: frame_id '38/00001' appears twice"):
+    _write_jsonl(bad, [{"frame_id": "5/00000", "text": ""}, {"frame_id": "99/1", "text": ""}])
+    with pytest.raises(InputError, match=r"bad\.jsonl: no prediction for any of the 8 frames of "
+                                         r"the 'test' split \(1 line\(s\) for frames of other "
+                                         r"splits, 1 for frame ids"):
         score.run(cfg, inputs, tmp_path, root / "scratch")
+
+
+def test_swap_verdicts():
+    assert score.swap_verdict(0.01, [0.1, 0.2]) == score.IGNORES
+    assert score.swap_verdict(0.9, [0.01, 0.2]) == score.DEPENDS
+    assert score.swap_verdict(0.9, [-0.02, 0.05]) == score.NOT_INFORMATIVE   # the issue's case
+    assert score.swap_verdict(0.9, [-0.2, -0.05]) == score.NOT_INFORMATIVE   # F1 rises
+    assert score.swap_verdict(0.9, None) == score.NO_CI
+    assert score.combined_swap_verdict([score.DEPENDS, score.DEPENDS]) == score.DEPENDS
+    assert score.combined_swap_verdict([score.DEPENDS, score.NOT_INFORMATIVE]) == \
+        score.NOT_INFORMATIVE
+    assert score.combined_swap_verdict([score.IGNORES, score.IGNORES]) == score.IGNORES
 
 
 def test_power_channels():
@@ -244,7 +300,7 @@ def test_paired_difference_is_tighter_than_comparing_two_intervals():
     f1 = [metrics.summarise(x)["f1"] for x in (a, b)]
     assert np.isclose(d["diff"], f1[1] - f1[0]) and d["diff"] > 0
     assert 0 < d["ci"][0] < d["diff"] < d["ci"][1] and d["p_better"] == 1.0
-    ci_a, ci_b = (metrics.bootstrap(x, seq, 500, 0)["f1"] for x in (a, b))
+    ci_a, ci_b = (metrics.bootstrap(x, weather, seq, 500, 0)["f1"] for x in (a, b))
     assert ci_b[0] < ci_a[1]  # unpaired: the intervals overlap
     assert set(d["per_weather"]) == {"fog", "normal"}
     same = metrics.paired_difference(a, a, weather, seq, n_boot=100, seed=0)

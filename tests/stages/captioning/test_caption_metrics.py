@@ -103,17 +103,63 @@ def test_groups_and_bootstrap():
     s = metrics.score_frames(stats, ["fog", "fog", "fog", "snow", "snow", "snow"], seq)
     assert s["per_weather"]["fog"]["recall"] == pytest.approx(2 / 3)
     assert s["per_sequence"]["2"]["hallucination"] == pytest.approx(1 / 3)
-    ci = metrics.bootstrap(stats, seq, 400, seed=0)
+    weather = ["fog"] * 3 + ["snow"] * 3
+    ci = metrics.bootstrap(stats, weather, seq, 400, seed=0)
     lo, hi = ci["recall"]
     assert lo <= s["overall"]["recall"] <= hi and lo < hi
-    assert ci == metrics.bootstrap(stats, seq, 400, seed=0)  # seeded: reproducible
-    # sequence 1 has no hallucinated object: resampling inside it can never produce one
-    weather = ["fog"] * 3 + ["snow"] * 3
+    assert ci == metrics.bootstrap(stats, weather, seq, 400, seed=0)  # seeded: reproducible
     every = metrics.bootstrap_all(stats, weather, seq, 400, seed=0)
-    assert every["overall"] == ci  # the same draws, summed over sequences
+    assert every["overall"] == ci  # the same draws, summed over weathers
+    assert every["resampling"]["unit"] == "sequence"
+    assert every["resampling"]["sequences_per_weather"] == {"fog": 1, "snow": 1}
+    # sequence 1 has no hallucinated object: resampling inside it can never produce one
     assert every["per_sequence"]["1"]["hallucination"] == [0.0, 0.0]
-    assert every["per_weather"]["fog"] == every["per_sequence"]["1"]
+    assert every["per_weather"]["fog"]["hallucination"] == [0.0, 0.0]
     lo, hi = every["per_weather"]["snow"]["f1"]
     assert lo <= s["per_weather"]["snow"]["f1"] <= hi
     perfect = metrics.frame_stats(gt, gt)
-    assert metrics.bootstrap(perfect, seq, 50, 0)["f1"] == [1.0, 1.0]
+    assert metrics.bootstrap(perfect, weather, seq, 50, 0)["f1"] == [1.0, 1.0]
+
+
+def _rows(tp, n_gt):
+    """Hand-built per-frame stats: tp of n_gt found, one prediction per found object."""
+    s = np.zeros((len(tp), len(metrics.STATS)))
+    c = {name: i for i, name in enumerate(metrics.STATS)}
+    s[:, c["tp"]], s[:, c["n_pred"]], s[:, c["n_gt"]] = tp, tp, n_gt
+    s[:, c["frames"]] = 1
+    return s
+
+
+def test_sequence_bootstrap_resamples_sequences():
+    # Three fog sequences, each perfectly consistent inside (recall 1, 0, 1 on every frame):
+    # resampling frames within sequences gives a zero-width interval; resampling sequences
+    # must span the route-to-route difference.
+    seq = np.repeat([38, 203, 204], 10)
+    weather = ["fog"] * 30
+    stats = _rows(np.repeat([1, 0, 1], 10), np.ones(30))
+    within = metrics.stratum_replicates(stats, seq, 300, 0)
+    frames_only = metrics.intervals(sum(within.values()), 0.95)["recall"]
+    assert frames_only[0] == pytest.approx(frames_only[1])  # frames alone: no uncertainty
+    ci = metrics.bootstrap(stats, weather, seq, 300, 0)["recall"]
+    assert ci[0] <= 1 / 3 + 1e-9 and ci[1] == 1.0  # sequences: all-bad to all-good routes
+    # Every replicate is a multiset of whole sequences: recall is k/3 for k good draws.
+    reps = metrics.sequence_replicates(stats, weather, seq, 300, 0)["fog"]
+    c = {name: i for i, name in enumerate(metrics.STATS)}
+    assert np.allclose(reps[:, c["frames"]], 30)  # sizes kept
+    assert set(np.round(reps[:, c["tp"]] / 10).astype(int)) <= {0, 1, 2, 3}
+    assert len(set(np.round(reps[:, c["tp"]]).astype(int))) > 1
+
+
+def test_sequence_bootstrap_stratifies_by_weather():
+    # Weather strata keep their sequence count: normal always contributes its 2 sequences'
+    # frames (20), fog its 1 (5); a replicate never swaps a fog route for a normal one.
+    seq = np.repeat([1, 2, 3], [10, 10, 5])
+    weather = np.repeat(["normal", "normal", "fog"], [10, 10, 5])
+    stats = _rows(np.repeat([1, 1, 0], [10, 10, 5]), np.ones(25))
+    reps = metrics.sequence_replicates(stats, weather, seq, 200, 1)
+    c = {name: i for i, name in enumerate(metrics.STATS)}
+    assert np.allclose(reps["normal"][:, c["frames"]], 20)
+    assert np.allclose(reps["fog"][:, c["frames"]], 5)
+    assert np.allclose(reps["fog"][:, c["tp"]], 0) and np.allclose(reps["normal"][:, c["tp"]], 20)
+    with pytest.raises(ValueError, match="two weathers"):
+        metrics.sequences_by_weather(["fog", "normal"], [1, 1])

@@ -37,6 +37,10 @@ def test_json_truncated_recovers_complete_objects():
 def test_json_python_style_and_single_object():
     res = parse("{'objects': [{'class': 'truck', 'azimuth_deg': 5, 'range_m': 30,}]}", "json")
     assert _objs(res) == [("truck", 30.0, 5.0, 3)] and res.status == PARTIAL
+    # an empty list in Python quotes means "no objects", not a parse failure
+    res = parse("{'objects': []}", "json")
+    assert res.status == PARTIAL and res.objects == [] and "Python literal" in res.issues[0]
+    assert parse("{'count': 2, 'objects': []}", "json").count == 2
     res = parse('[{"class": "bus", "range_m": 30, "azimuth_deg": -50}]', "json")
     assert _objs(res) == [("truck", 30.0, -50.0, 6)] and res.status == OK
 

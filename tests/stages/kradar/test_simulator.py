@@ -57,7 +57,10 @@ def test_extra_sequences_get_their_own_frame_count(tmp_path):
 def test_paper_sequences_and_layout(tmp_path):
     summary = simulate_tree(tmp_path / "t", "test", None, 1, seed=0)
     assert summary["sequences"] == [1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 14, 18, 21, 23, 28, 38, 42,
-                                    46, 47] + list(range(101, 149))  # + the demo's extra train
+                                    46, 47] + list(range(101, 149)) + list(range(201, 209)) + \
+        list(range(301, 307))  # + the demo's extra train, test and val sequences
+    seq = reader.read_sequence(204, tmp_path / "t" / "204")
+    assert seq.weather == "fog"  # a test extra
     seq = reader.read_sequence(46, tmp_path / "t" / "46")
     assert (seq.road, seq.time, seq.weather) == ("highway", "night", "heavysnow")
     calib = (tmp_path / "t" / "46" / "info_calib" / "calib_radar_lidar.txt").read_text()

@@ -235,3 +235,41 @@ def test_frame_unreadable_in_project(pipeline_run, tmp_path):
     from stages.kradar.zarr_io import open_radar
     radar, _ = open_radar(tmp_path / "p2")
     assert np.isnan(radar[1]).all() and np.isfinite(radar[0]).all()
+
+
+def test_heldout_weather_in_train_or_val_fails_ingest(pipeline_run, tmp_path):
+    """Sequence 38 (fog) in train or val stops ingest naming it; test may hold it."""
+    from stages.common.heldout import HeldOutWeatherError
+
+    _, sim, _ = pipeline_run
+    for split in (SplitConfig(train=[11, 38], val=[5], test=[21]),
+                  SplitConfig(train=[11], val=[5, 38], test=[21])):
+        where = "train" if 38 in split.train else "val"
+        with pytest.raises(HeldOutWeatherError,
+                           match=rf"38/description\.txt: sequence 38 is in split\.{where} but "
+                                 r"its weather is 'fog', one of ingest\.heldout_weathers"):
+            _ingest(tmp_path / where, {"simulate": sim}, split=split)
+    # with fog no longer held out the same split ingests
+    ing = _ingest(tmp_path / "allowed", {"simulate": sim},
+                  split=SplitConfig(train=[11, 38], val=[5], test=[21]),
+                  heldout_weathers=["lightsnow"])
+    assert ing.outputs["splits"]["train"] == 6
+
+
+def test_simulated_extras_hold_out_test_weathers():
+    """The demo's seeded train extras and its val extras never draw fog or light snow; the
+    test split has at least 3 sequences of every test weather."""
+    from collections import Counter
+
+    from schemas.ingest import DEMO_EXTRA_TEST, DEMO_EXTRA_TRAIN, DEMO_EXTRA_VAL, HELDOUT_WEATHERS
+    from stages.kradar.scene import conditions
+
+    for seed in range(5):
+        for seq in DEMO_EXTRA_TRAIN + DEMO_EXTRA_VAL + list(range(1000, 1100)):
+            assert conditions(seq, seed).weather not in HELDOUT_WEATHERS, (seed, seq)
+    split = SplitConfig()
+    test = Counter(conditions(s, 0).weather for s in split.test)
+    assert set(split.test) >= set(DEMO_EXTRA_TEST) | {18, 38, 42, 46}
+    assert {w: test[w] for w in ("normal", "fog", "lightsnow", "heavysnow")} == \
+        {"normal": 3, "fog": 3, "lightsnow": 3, "heavysnow": 3}
+    assert not {conditions(s, 0).weather for s in split.train + split.val} & {"fog", "lightsnow"}

@@ -150,6 +150,30 @@ def test_camera_baseline_end_to_end(stage_inputs, tmp_path):
         assert len(rows) == 16 and all(isinstance(r["text"], str) for r in rows)
 
 
+def test_radar_from_scratch_end_to_end(stage_inputs, tmp_path):
+    """encoder: radar_scratch (claim C7's "no alignment"): Stage 1's architecture with fresh
+    weights, trained end to end in Stage 2; decode loads the trained encoder, not Stage 1's."""
+    from safetensors.torch import load_file
+
+    from stages import decode, finetune
+
+    root, inputs, records = stage_inputs
+    cfg = _cfg(encoder="radar_scratch", epochs=1)
+    out = finetune.run(cfg, inputs, tmp_path / "ft", tmp_path / "ft_scratch", vlm=VLM)
+    assert out["encoder"] == "radar_scratch"
+    counts = out["trainable_params"]
+    assert counts["total"] > counts["lora"] + counts["projector"] + 1_000_000  # the ResNet-18
+    trained = load_file(str(tmp_path / "ft" / "encoder.safetensors"))
+    stage1 = load_file(str(inputs["align"].file("encoder.safetensors")))
+    key = next(k for k in trained if k.endswith("weight") and trained[k].ndim == 4)
+    assert not torch.allclose(trained[key], stage1["encoder." + key])  # not Stage 1's weights
+
+    inputs = {**inputs, "finetune": Artifact("finetune", "f" * 64, tmp_path / "ft", {"outputs": out})}
+    dec = decode.run(DecodeConfig(max_new_tokens=6, batch_size=8), inputs, tmp_path / "dec",
+                     tmp_path / "dec_scratch", vlm=VLM)
+    assert dec["n_frames"] > 0 and len(dec["files"]) == 3
+
+
 def test_val_split_caption_loss_is_recorded_every_epoch(stage_inputs):
     from stage2_synth import encoder_tokens, write_features
 

@@ -1,0 +1,289 @@
+"""The paper's claims C1–C7, each decided by confidence intervals: `pipeline table` writes
+claims.md and claims.json beside Table I.
+
+A claim is a list of *parts* (a figure against a threshold, or a paired difference between two
+configurations on the same frames). A part is `reproduced` when its CI lies wholly on the side
+the paper states, `contradicted` when it lies wholly on the other side, `inconclusive` when it
+straddles the boundary or has no CI. A claim is contradicted if any part is, reproduced if every
+part is, inconclusive otherwise. Point estimates never decide. Paired differences come from the
+score artifacts' per-frame counts (frame_stats.npz) and the same sequence-level bootstrap as
+`score` (stages/captioning/metrics.py: sequences resampled within weather, frames within them).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPRODUCED, CONTRADICTED, INCONCLUSIVE = "reproduced", "contradicted", "inconclusive"
+HELD_OUT = ("fog", "lightsnow")
+RADAR_FLOOR = 0.44      # C1: the paper's radar F1 in its worst condition
+CAMERA_HALLUC = 0.9     # C1: the paper's camera hallucination in fog / light snow
+NEAR_ZERO = 0.05        # C6: |F1 drop| within this margin counts as "≈ 0"
+
+
+@dataclass
+class Part:
+    test: str                           # what is compared, in words
+    value: float | None
+    ci: list[float | None] | None
+    verdict: str
+    note: str = ""
+
+
+@dataclass
+class Claim:
+    id: str
+    statement: str
+    paper: str                          # the paper's figures
+    parts: list[Part] = field(default_factory=list)
+
+    @property
+    def verdict(self) -> str:
+        return combine([p.verdict for p in self.parts])
+
+    def as_json(self) -> dict:
+        return {"id": self.id, "statement": self.statement, "paper": self.paper,
+                "verdict": self.verdict, "parts": [asdict(p) for p in self.parts]}
+
+
+def combine(verdicts: list[str]) -> str:
+    if not verdicts:
+        return INCONCLUSIVE
+    if CONTRADICTED in verdicts:
+        return CONTRADICTED
+    return REPRODUCED if all(v == REPRODUCED for v in verdicts) else INCONCLUSIVE
+
+
+def side(ci: list | None, threshold: float = 0.0, above: bool = True) -> str:
+    """The verdict of "the quantity is above (below) `threshold`" from its interval."""
+    if not ci or None in ci:
+        return INCONCLUSIVE
+    lo, hi = ci
+    if lo > threshold:
+        return REPRODUCED if above else CONTRADICTED
+    if hi < threshold:
+        return CONTRADICTED if above else REPRODUCED
+    return INCONCLUSIVE
+
+
+def near_zero(ci: list | None, margin: float = NEAR_ZERO) -> str:
+    """"≈ 0": reproduced when the CI lies within ±margin, contradicted when it excludes 0."""
+    if not ci or None in ci:
+        return INCONCLUSIVE
+    lo, hi = ci
+    if -margin <= lo and hi <= margin:
+        return REPRODUCED
+    return CONTRADICTED if lo > 0 or hi < 0 else INCONCLUSIVE
+
+
+@dataclass
+class Evidence:
+    """What the claims read: each variant's scores.json, its per-frame counts and its align
+    outputs (linear probes), by variant name."""
+    scores: Mapping[str, dict]
+    frame_stats: Mapping[str, Path] = field(default_factory=dict)
+    align: Mapping[str, dict] = field(default_factory=dict)
+    n_boot: int = 1000
+    seed: int = 0
+    level: float = 0.95
+    _loaded: dict = field(default_factory=dict)
+
+    def _load(self, name: str):
+        if name not in self._loaded:
+            import numpy as np
+
+            with np.load(self.frame_stats[name]) as z:
+                self._loaded[name] = {k: z[k] for k in z.files}
+        return self._loaded[name]
+
+    def paired(self, a: str, b: str, metric: str) -> dict | None:
+        """metric(a) − metric(b) on the frames both scored: {"diff", "ci", "per_weather"}."""
+        import numpy as np
+
+        from stages.captioning.metrics import paired_difference
+
+        if a not in self.frame_stats or b not in self.frame_stats:
+            return None
+        x, y = self._load(a), self._load(b)
+        index = {f: i for i, f in enumerate(y["frame_id"].tolist())}
+        rows = [(i, index[f]) for i, f in enumerate(x["frame_id"].tolist()) if f in index]
+        if not rows:
+            return None
+        ia, ib = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+        return paired_difference(x["stats"][ia], y["stats"][ib], x["weather"][ia],
+                                 x["seq"][ia], self.n_boot, self.seed, self.level, metric)
+
+    def weather(self, name: str, w: str, metric: str) -> tuple[Any, Any]:
+        s = self.scores.get(name) or {}
+        return ((s.get("per_weather", {}).get(w) or {}).get(metric),
+                ((s.get("ci") or {}).get("per_weather", {}).get(w) or {}).get(metric))
+
+
+def _missing(ev: Evidence, *names: str) -> list[Part]:
+    return [Part(f"variant {n} is needed", None, None, INCONCLUSIVE, "not computed")
+            for n in names if n not in ev.scores]
+
+
+def _diff_part(ev: Evidence, a: str, b: str, metric: str, above: bool, test: str,
+               weather: str | None = None) -> Part:
+    d = ev.paired(a, b, metric)
+    if d is not None and weather is not None:
+        d = d["per_weather"].get(weather)
+    if d is None:
+        return Part(test, None, None, INCONCLUSIVE, "no paired frames")
+    return Part(test, d["diff"], d["ci"], side(d["ci"], 0.0, above))
+
+
+def c1(ev: Evidence) -> Claim:
+    c = Claim("C1", "Camera F1 collapses in fog and light snow (hallucination > 0.9) while "
+              "radar stays >= 0.44 in every condition",
+              "camera F1 0.04 (fog) / 0.07 (light snow); radar >= 0.44 everywhere")
+    c.parts += _missing(ev, "camera", "5ch-json")
+    if c.parts:
+        return c
+    for w in ev.scores["5ch-json"].get("per_weather", {}):
+        v, ci = ev.weather("5ch-json", w, "f1")
+        c.parts.append(Part(f"5ch-json F1 in {w} >= {RADAR_FLOOR}", v, ci,
+                            side(ci, RADAR_FLOOR, True)))
+    for w in HELD_OUT:
+        c.parts.append(_diff_part(ev, "5ch-json", "camera", "f1", True,
+                                  f"F1 5ch-json − camera in {w} > 0", weather=w))
+        v, ci = ev.weather("camera", w, "hallucination")
+        c.parts.append(Part(f"camera hallucination in {w} > {CAMERA_HALLUC}", v, ci,
+                            side(ci, CAMERA_HALLUC, True)))
+    return c
+
+
+def c2(ev: Evidence) -> Claim:
+    c = Claim("C2", "Aligned 5ch radar beats the camera baseline on F1 overall",
+              "Table I: 5ch JSON above camera")
+    c.parts += _missing(ev, "camera", "5ch-json") or [
+        _diff_part(ev, "5ch-json", "camera", "f1", True, "F1 5ch-json − camera > 0")]
+    return c
+
+
+def c3(ev: Evidence) -> Claim:
+    c = Claim("C3", "JSON captions with average pooling score F1 >= prose",
+              "Table I: 5ch JSON above 5ch prose")
+    c.parts += _missing(ev, "5ch-json", "5ch-prose") or [
+        _diff_part(ev, "5ch-json", "5ch-prose", "f1", True, "F1 5ch-json − 5ch-prose > 0",)]
+    if c.parts and c.parts[0].verdict == INCONCLUSIVE and c.parts[0].ci:
+        c.parts[0].note = "a CI containing 0 cannot show >=; it does not contradict it either"
+    return c
+
+
+def c4(ev: Evidence) -> Claim:
+    c = Claim("C4", "Cross-attention pooling lowers range MAE but also F1, against average "
+              "pooling", "Table I: x-attn range MAE lower, F1 lower than avg")
+    c.parts += _missing(ev, "5ch-json", "5ch-json-xattn") or [
+        _diff_part(ev, "5ch-json-xattn", "5ch-json", "range_mae", False,
+                   "range MAE x-attn − avg < 0"),
+        _diff_part(ev, "5ch-json-xattn", "5ch-json", "f1", False, "F1 x-attn − avg < 0")]
+    return c
+
+
+def c5(ev: Evidence) -> Claim:
+    c = Claim("C5", "66ch has better linear probes (count RMSE, bus/truck) but worse caption F1 "
+              "than 5ch", "66ch probes better, caption F1 lower than 5ch")
+    c.parts += _missing(ev, "5ch-prose", "66ch-prose")
+    if c.parts:
+        return c
+    c.parts.append(_diff_part(ev, "66ch-prose", "5ch-prose", "f1", False,
+                              "F1 66ch − 5ch (prose) < 0"))
+    a66, a5 = ev.align.get("66ch-prose", {}), ev.align.get("5ch-prose", {})
+    for key, test, lower in (("probe_count_rmse", "count-probe RMSE 66ch − 5ch < 0", True),
+                             ("probe_bus_truck_acc", "bus/truck-probe accuracy 66ch − 5ch > 0",
+                              False)):
+        x, y = a66.get(key), a5.get(key)
+        value = None if x is None or y is None else x - y
+        c.parts.append(Part(test, value, None, INCONCLUSIVE,
+                            "no CI: align reports the probes' val figures as point estimates"
+                            + ("" if value is None else
+                               f" (66ch {x:.3f}, 5ch {y:.3f}; the point estimate "
+                               f"{'agrees' if (value < 0) == lower else 'disagrees'})")))
+    return c
+
+
+def c6(ev: Evidence) -> Claim:
+    c = Claim("C6", "Without the projector's output LayerNorm the VLM ignores the radar "
+              "(swap-test F1 drop ≈ 0)", "no-LayerNorm: captions identical for zeroed radar")
+    c.parts += _missing(ev, "5ch-json", "5ch-json-nonorm")
+    if c.parts:
+        return c
+    for name, test, judge in (
+            ("5ch-json-nonorm", f"no LayerNorm: F1(real) − F1(zeros) within ±{NEAR_ZERO}",
+             near_zero),
+            ("5ch-json", "with LayerNorm: F1(real) − F1(zeros) > 0",
+             lambda ci: side(ci, 0.0, True))):
+        swap = ev.scores[name].get("swap_test") or {}
+        drop = swap.get("f1_drop_zeros") or {}
+        c.parts.append(Part(test, drop.get("diff"), drop.get("ci"), judge(drop.get("ci")),
+                            f"swap verdict: {swap.get('verdict', 'not run')}; changed "
+                            f"{swap.get('changed_fraction_zeros', float('nan')):.2f} of captions"))
+    return c
+
+
+def c7(ev: Evidence) -> Claim:
+    c = Claim("C7", "Without Stage-1 alignment (radar encoder trained from scratch in Stage 2) "
+              "hallucination is higher and bearing/azimuth worse",
+              "no-align: more hallucination, lower bearing accuracy, higher azimuth MAE")
+    c.parts += _missing(ev, "5ch-json", "5ch-json-noalign") or [
+        _diff_part(ev, "5ch-json-noalign", "5ch-json", "hallucination", True,
+                   "hallucination no-align − aligned > 0"),
+        _diff_part(ev, "5ch-json-noalign", "5ch-json", "bearing_acc", False,
+                   "bearing accuracy no-align − aligned < 0"),
+        _diff_part(ev, "5ch-json-noalign", "5ch-json", "azimuth_mae", True,
+                   "azimuth MAE no-align − aligned > 0")]
+    return c
+
+
+CLAIMS: tuple[Callable[[Evidence], Claim], ...] = (c1, c2, c3, c4, c5, c6, c7)
+
+
+def evaluate(ev: Evidence) -> list[Claim]:
+    return [f(ev) for f in CLAIMS]
+
+
+def _num(v, digits: int = 3) -> str:
+    return "—" if v is None else f"{v:+.{digits}f}" if digits < 0 else f"{v:.{digits}f}"
+
+
+def _ci(ci) -> str:
+    return "" if not ci or None in ci else f" [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def render_markdown(claims: list[Claim], meta: dict) -> str:
+    lines = ["# The paper's claims on this run", "",
+             f"Split scored: **{meta.get('split', '?')}** · CIs: {meta.get('level', 0.95):.0%}, "
+             f"{meta.get('replicates', '?')} bootstrap replicates resampling "
+             f"{meta.get('unit', '?')} · sequences per weather: "
+             f"{meta.get('sequences_per_weather', {})}", "",
+             "A verdict is decided by CIs, never by a point estimate: *reproduced* when every "
+             "part's CI lies on the paper's side, *contradicted* when any part's CI lies on the "
+             "other side, *inconclusive* otherwise (pipeline/claims.py). Weather figure: "
+             "table1_weather.png.", "",
+             "| Claim | Verdict | Paper | This run (point [CI]) |", "|---|---|---|---|"]
+    for c in claims:
+        first = next((p for p in c.parts if p.value is not None), None)
+        fig = "—" if first is None else f"{first.test}: {first.value:.3f}{_ci(first.ci)}"
+        lines.append(f"| **{c.id}** {c.statement} | **{c.verdict}** | {c.paper} | {fig} |")
+    lines.append("")
+    for c in claims:
+        lines += [f"## {c.id} — {c.verdict}", "", c.statement + ".", "",
+                  "| Part | Value | CI | Verdict | Note |", "|---|---|---|---|---|"]
+        for p in c.parts:
+            ci = "—" if not p.ci or None in p.ci else f"[{p.ci[0]:.3f}, {p.ci[1]:.3f}]"
+            lines.append(f"| {p.test} | {_num(p.value)} | {ci} | {p.verdict} | {p.note} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write(claims: list[Claim], meta: dict, out_dir: Path) -> list[Path]:
+    from stages.common.jsonl import write_json, write_text
+
+    md, js = Path(out_dir) / "claims.md", Path(out_dir) / "claims.json"
+    write_text(md, render_markdown(claims, meta))
+    write_json(js, {**meta, "claims": [c.as_json() for c in claims]})
+    return [md, js]

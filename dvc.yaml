@@ -218,6 +218,8 @@ stages:
     - stages/common/frames.py
     - stages/common/jsonl.py
     - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
     - stages/nn/pooling.py
@@ -257,6 +259,8 @@ stages:
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/finetune.py
+    - stages/kradar/__init__.py
+    - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
     - stages/nn/camera_encoder.py
@@ -309,6 +313,8 @@ stages:
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/decode.py
+    - stages/kradar/__init__.py
+    - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
     - stages/nn/camera_encoder.py
@@ -367,6 +373,8 @@ stages:
     - stages/detection/__init__.py
     - stages/detection/metrics.py
     - stages/detection/scoring.py
+    - stages/kradar/__init__.py
+    - stages/kradar/zarr_io.py
     - stages/score.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json

@@ -1,6 +1,7 @@
 """Small filesystem helpers: atomic writes, durable renames, tree removal."""
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -24,14 +25,24 @@ def fsync_dir(path: Path) -> None:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write via a unique temp file + rename, so readers see the old or the new file, never half."""
+    """Write via a unique temp file + rename, so readers see the old or the new file, never half.
+    On failure (disk full, ...) the temp file is removed and the OSError names `path`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if e.filename is None:  # a failed write or fsync names no file
+            raise OSError(e.errno, e.strerror, str(path)) from None
+        raise
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -53,3 +64,20 @@ def rmtree(path: Path) -> None:
     elif path.exists():
         # Make dirs writable first: removing entries needs write permission on the directory.
         shutil.rmtree(path, onerror=onerror)
+
+
+def os_error_hint(e: OSError, where: object = None) -> str:
+    """What to do about an OS error, in one line. The error's own message names its file; where
+    it names none (a failed write), `where` says whose disk it is."""
+    on = f" (under {where})" if where is not None and not e.filename else ""
+    if e.errno == errno.EROFS:
+        return (f"the file system is read-only{on}: use a writable store (--store DIR or "
+                f"$PIPELINE_STORE); a run whose stages are all cached needs no writes")
+    if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        return (f"the disk is full{on}: free space (`pipeline gc --older-than 0s` drops what no "
+                f"ref reaches) or use a store on a larger disk (--store DIR); nothing committed "
+                f"was lost, rerun to continue")
+    if e.errno in (errno.EACCES, errno.EPERM):
+        return (f"permission denied{on}: check the owner and mode of the file and its directory, "
+                f"or use a store you can write to (--store DIR)")
+    return f"check the file and the disk it is on{on}, then rerun (nothing committed was lost)"

@@ -120,8 +120,12 @@ class Lock:
         told = False
         while not self.try_acquire():
             if not told and on_wait is not None:
-                on_wait(read_lock(self.path) or {})
-                told = True
+                # Tell only about a holder we can name: right after a dead lock was broken (or
+                # while a new one is being written) the file is absent or still empty.
+                owner = read_lock(self.path)
+                if owner and owner.get("pid") is not None:
+                    on_wait(owner)
+                    told = True
             time.sleep(self.poll_s)
 
     def release(self) -> None:

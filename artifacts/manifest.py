@@ -16,6 +16,10 @@ class StoreError(Exception):
     """Any store failure; the message names the artifact and the file concerned."""
 
 
+class DamagedArtifactError(StoreError):
+    """A committed artifact's files differ from its manifest (missing, or of another size)."""
+
+
 class UnsafeManifestError(StoreError):
     """A manifest names something outside its artifact, or is malformed."""
 

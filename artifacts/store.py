@@ -7,9 +7,12 @@ half an artifact and a killed writer leaves only staging debris.
 """
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import stat
+import sys
+import tempfile
 import time
 import uuid
 from collections.abc import Iterator, Mapping
@@ -21,9 +24,9 @@ from typing import Any
 from schemas.base import SCHEMA_VERSION
 
 from .digest import digest_tree, file_digest, tree_files
-from .fsutil import fsync_dir, read_json, rmtree, write_json
+from .fsutil import atomic_write_text, fsync_dir, read_json, rmtree, write_json
 from .locks import Lock, identity, lock_is_stale, owner_alive, read_lock
-from .manifest import (MANIFEST, KEY_RE, StoreError, UnsafeManifestError,
+from .manifest import (MANIFEST, KEY_RE, DamagedArtifactError, StoreError, UnsafeManifestError,
                        check_artifact_manifest, check_partition_manifest)
 from .view import Artifact
 
@@ -81,9 +84,12 @@ class Store:
     def partition_dir(self, stage: str, pkey: str) -> Path:
         return self.root / "partitions" / stage / pkey
 
-    def scratch_dir(self, stage: str, key: str) -> Path:
-        """A directory that survives crashes of the same recipe key (deleted on commit)."""
+    def scratch_dir(self, stage: str, key: str, fresh: bool = False) -> Path:
+        """A directory that survives crashes of the same recipe key (deleted on commit).
+        `fresh` (a forced run) empties it first: nothing of an earlier try is resumed."""
         p = self.root / "scratch" / stage / key
+        if fresh:
+            rmtree(p)
         p.mkdir(parents=True, exist_ok=True)
         return p
 
@@ -95,6 +101,17 @@ class Store:
         p = self.root / "logs" / f"{stamp}-{stage}-{key[:12]}-{os.getpid()}.log"
         p.parent.mkdir(parents=True, exist_ok=True)
         return p
+
+    def write_log(self, stage: str, key: str, text: str) -> Path:
+        """Write a stage's failure log; where the store cannot take it (read-only, full), to
+        the temp directory instead, so the failure is still reported. Returns the path."""
+        try:
+            log = self.log_path(stage, key)
+            atomic_write_text(log, text)
+        except OSError:
+            log = Path(tempfile.gettempdir()) / f"pipeline-{stage}-{key[:12]}-{os.getpid()}.log"
+            log.write_text(text)
+        return log
 
     @property
     def code_cache(self) -> Path:
@@ -122,6 +139,28 @@ class Store:
 
     def load(self, stage: str, key: str) -> Artifact:
         return Artifact(stage, key, self.artifact_dir(stage, key), self.manifest(stage, key))
+
+    def check_files(self, artifact: Artifact) -> None:
+        """Every file the manifest lists exists with its size: one stat each, no hashing (that
+        is `verify`). A stage about to read `artifact` calls this, so damage stops the run
+        naming the artifact and the file instead of surfacing as a wrong value downstream."""
+        m = artifact.manifest
+        files = [(rel, e) for rel, e in m.get("files", {}).items()]
+        for pname, entry in m.get("partitions", {}).items():
+            files += [(f"parts/{pname}/{rel}", e) for rel, e in entry.get("files", {}).items()]
+        for rel, entry in files:
+            try:
+                size = os.stat(artifact.path / rel).st_size
+            except FileNotFoundError:
+                problem = "is missing"
+            else:
+                if size == entry.get("size"):
+                    continue
+                problem = f"has {size} bytes, the manifest says {entry.get('size')}"
+            raise DamagedArtifactError(
+                f"artifact {artifact.stage}/{artifact.key[:12]} is damaged: {rel} {problem} "
+                f"({artifact.path / rel}); recompute it with `pipeline run --force --only "
+                f"{artifact.stage}` (same -c/-s options), then check with `pipeline verify`")
 
     def artifacts(self) -> Iterator[tuple[str, str]]:
         """(stage, key) of every committed artifact."""
@@ -156,9 +195,15 @@ class Store:
         old = self.read_ref(stage)
         if old and old.get("key") == key and old.get("n_partitions") == n_partitions:
             return  # unchanged: a no-op run writes nothing
-        write_json(self.ref_path(stage), {"stage": stage, "key": key, "recipe": recipe,
-                                          "code_modules": dict(code_modules),
-                                          "n_partitions": n_partitions, "updated": now_iso()})
+        try:
+            write_json(self.ref_path(stage), {"stage": stage, "key": key, "recipe": recipe,
+                                              "code_modules": dict(code_modules),
+                                              "n_partitions": n_partitions, "updated": now_iso()})
+        except OSError as e:
+            # A ref only records "current" for status and gc: a cached run on a read-only (or
+            # full) store still succeeds, saying what it could not record.
+            print(f"note: {stage}: cannot update the ref {self.ref_path(stage)} "
+                  f"({e.strerror}); `status` and `gc` will not see this run", file=sys.stderr)
 
     def refs(self) -> dict[str, dict[str, Any]]:
         base = self.root / "refs"
@@ -180,12 +225,13 @@ class Store:
     def discard(self, staging: Staging) -> None:
         # Rename into the trash first: a writer killed halfway through deleting its staging dir
         # (owner.json already gone) would otherwise leave a dir that looks freshly created.
-        trash = self.root / "staging" / ".trash" / uuid.uuid4().hex
-        trash.parent.mkdir(parents=True, exist_ok=True)
         try:
+            trash = self._trash()
             os.rename(staging.dir, trash)
         except FileNotFoundError:
             return
+        except OSError:  # no room even for the trash dir (a full disk): delete it in place
+            trash = staging.dir
         rmtree(trash)
 
     def clean_staging(self, stage: str, key: str) -> int:
@@ -198,7 +244,8 @@ class Store:
                 n += 1
         return n
 
-    def _publish(self, staging: Staging, final: Path, manifest: dict[str, Any]) -> Path:
+    def _publish(self, staging: Staging, final: Path, manifest: dict[str, Any],
+                 replace: bool = False) -> Path:
         write_json(staging.out / MANIFEST, manifest)  # last file written: the commit point
         _make_read_only(staging.out)
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -206,16 +253,31 @@ class Store:
             rmtree(final)  # not an artifact (no manifest): cannot be produced by a commit
         try:
             os.rename(staging.out, final)
-        except OSError:
+        except OSError as e:
             if not (final / MANIFEST).is_file():
                 raise
-            # Someone committed the same key first; the recipe makes both equal: keep theirs.
+            if replace:
+                # A forced run replaces what is there (it may be damaged): move the old
+                # artifact into the trash, then rename ours in. Readers see the old artifact,
+                # briefly none (a waiting writer then takes the key's lock), then the new one.
+                trash = self._trash()
+                os.rename(final, trash)
+                os.rename(staging.out, final)
+                rmtree(trash)
+            elif e.errno not in (errno.EEXIST, errno.ENOTEMPTY):
+                raise
+            # else someone committed the same key first; the recipe makes both equal: keep theirs.
         fsync_dir(final.parent)
         self.discard(staging)
         return final
 
+    def _trash(self) -> Path:
+        trash = self.root / "staging" / ".trash" / uuid.uuid4().hex
+        trash.parent.mkdir(parents=True, exist_ok=True)
+        return trash
+
     def commit_partition(self, staging: Staging, name: str, recipe: dict[str, Any],
-                         summary: dict[str, Any]) -> dict[str, Any]:
+                         summary: dict[str, Any], replace: bool = False) -> dict[str, Any]:
         """Publish one partition at `partitions/<stage>/<pkey>/`; returns its manifest."""
         if (staging.out / MANIFEST).exists():
             raise StoreError(f"partition {staging.stage}/{name}: '{MANIFEST}' is a reserved name")
@@ -223,7 +285,7 @@ class Store:
                     "partition": name, "fingerprint": recipe.get("fingerprint"),
                     "recipe": recipe, "summary": summary, "created": now_iso(),
                     "files": digest_tree(staging.out)}
-        self._publish(staging, self.partition_dir(staging.stage, staging.key), manifest)
+        self._publish(staging, self.partition_dir(staging.stage, staging.key), manifest, replace)
         rmtree(self.root / "scratch" / staging.stage / staging.key)
         return manifest
 
@@ -234,8 +296,10 @@ class Store:
 
     def commit(self, staging: Staging, *, recipe: dict[str, Any], code_modules: Mapping[str, str],
                outputs: dict[str, Any], seconds: float,
-               partitions: Mapping[str, str] | None = None) -> dict[str, Any]:
-        """Publish `staging.out` as `objects/<stage>/<key>/`; returns the manifest.
+               partitions: Mapping[str, str] | None = None,
+               replace: bool = False) -> dict[str, Any]:
+        """Publish `staging.out` as `objects/<stage>/<key>/`; returns the manifest. `replace`
+        (a forced run) swaps out an artifact already committed under the key.
 
         `partitions` (name -> pkey) must already be linked into `out/parts/` (link_partitions);
         their file digests are taken from the partition manifests, not recomputed.
@@ -255,7 +319,7 @@ class Store:
                     "created": now_iso(), "seconds": round(seconds, 3), "recipe": recipe,
                     "code_modules": dict(code_modules), "outputs": outputs, "files": files,
                     "partitions": part_entries}
-        self._publish(staging, self.artifact_dir(staging.stage, staging.key), manifest)
+        self._publish(staging, self.artifact_dir(staging.stage, staging.key), manifest, replace)
         rmtree(self.root / "scratch" / staging.stage / staging.key)
         return manifest
 
@@ -402,5 +466,6 @@ def is_key(text: str) -> bool:
     return bool(KEY_RE.fullmatch(text))
 
 
-__all__ = ["Store", "Staging", "StoreError", "UnsafeManifestError", "DEFAULT_ROOT", "link_tree",
+__all__ = ["Store", "Staging", "StoreError", "UnsafeManifestError", "DamagedArtifactError",
+           "DEFAULT_ROOT", "link_tree",
            "is_key"]

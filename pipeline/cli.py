@@ -46,7 +46,34 @@ def _errors(fn):  # noqa: ANN001, ANN202
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
             raise typer.Exit(130) from None
+        except OSError as e:  # read-only or full store, permissions: a message, not a traceback
+            print(_os_error_message(e, kwargs.get("store")), file=sys.stderr)
+            raise typer.Exit(1) from None
     return wrapper
+
+
+def _os_error_message(e: OSError, store: Path | None) -> str:
+    """'error: <path>: <reason>', what to do, and where the traceback went (the store's log
+    directory, or the temp directory when the store cannot take it)."""
+    import tempfile
+    import traceback
+    from datetime import datetime, timezone
+
+    from artifacts.fsutil import atomic_write_text, os_error_hint
+
+    text = "".join(traceback.format_exception(e))
+    name = f"{datetime.now(timezone.utc):%Y%m%dT%H%M%S}-error-{os.getpid()}.log"
+    log: Path | None = None
+    for base in (_store(store).root / "logs", Path(tempfile.gettempdir())):
+        try:
+            atomic_write_text(base / name, text)
+            log = base / name
+            break
+        except OSError:
+            continue
+    where = f"{e.filename}: " if e.filename else ""
+    return (f"error: {where}{e.strerror or e}\n  {os_error_hint(e)}"
+            + (f"\n  (traceback: {log})" if log else ""))
 
 
 def _store(store: Path | None):  # noqa: ANN202

@@ -15,6 +15,7 @@ from artifacts.remote import Remote
 from artifacts.store import Store
 from artifacts.view import Artifact
 from artifacts.digest import canonical_json, recipe_key
+from artifacts.fsutil import os_error_hint
 
 from .errors import PipelineError
 from .plan import StagePlan
@@ -122,6 +123,11 @@ class Runner:
         section = getattr(self.cfg, p.spec.section)
         extras = {s: getattr(self.cfg, s) for s in p.spec.extra_sections}
         inputs = self._inputs(p)
+        try:
+            for art in inputs.values():
+                self.store.check_files(art)  # a stat per file: damage stops the run, named
+        except StoreError as e:
+            raise StageFailed(f"stage {p.name!r} cannot run: {e}") from None
         started = time.perf_counter()
         parts_done: dict[str, str] | None = None
         counts = None
@@ -130,7 +136,7 @@ class Runner:
         staging = self.store.staging(p.name, p.key)
         try:
             if parts_done is None:
-                scratch = self.store.scratch_dir(p.name, p.key)
+                scratch = self.store.scratch_dir(p.name, p.key, fresh=force)
                 raw = self._call(p, "run", module.run, section, inputs, staging.out, scratch,
                                  **extras)
             else:
@@ -143,7 +149,7 @@ class Runner:
             outputs = self._validate_outputs(p, raw)
             self.store.commit(staging, recipe=p.recipe, code_modules=p.code_modules,
                               outputs=outputs, seconds=time.perf_counter() - started,
-                              partitions=parts_done)
+                              partitions=parts_done, replace=force)
         except StoreError as e:
             raise StageFailed(f"stage {p.name!r} failed: {e}") from None
         finally:
@@ -216,11 +222,11 @@ class Runner:
                 self.store.clean_staging(p.name, pkey)
                 staging = self.store.staging(p.name, pkey)
                 try:
-                    scratch = self.store.scratch_dir(p.name, pkey)
+                    scratch = self.store.scratch_dir(p.name, pkey, fresh=force)
                     summary = self._call(p, f"partition {name!r}", module.run_partition, section,
                                          inputs, name, staging.out, scratch, **extras)
                     summary = self._json_object(p, f"partition {name!r} summary", summary)
-                    self.store.commit_partition(staging, name, precipe, summary)
+                    self.store.commit_partition(staging, name, precipe, summary, replace=force)
                 except StoreError as e:
                     raise StageFailed(f"stage {p.name!r} failed: partition {name!r}: {e}") from None
                 finally:
@@ -279,12 +285,12 @@ class Runner:
             raise self._failure(p, what, e) from None
 
     def _failure(self, p: StagePlan, what: str, e: BaseException) -> StageFailed:
-        log = self.store.log_path(p.name, p.key)
         text = "".join(traceback.format_exception(e))
-        log.write_text(f"stage {p.name} key {p.key} ({what})\n{text}")
+        log = self.store.write_log(p.name, p.key, f"stage {p.name} key {p.key} ({what})\n{text}")
         if self.debug:
             self.echo(text.rstrip())
-        return StageFailed(f"stage {p.name!r} failed: {type(e).__name__}: {e}\n"
+        hint = f"\n  {os_error_hint(e, self.store.root)}" if isinstance(e, OSError) else ""
+        return StageFailed(f"stage {p.name!r} failed: {type(e).__name__}: {e}{hint}\n"
                            f"  (traceback: {log})")
 
     def _json_object(self, p: StagePlan, what: str, value: Any) -> dict[str, Any]:

@@ -38,8 +38,7 @@ SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.
 def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
          vlm: VlmConfig) -> dict:
     """Everything training needs, as JSON (torchrun workers read it from `scratch/job.json`)."""
-    import zarr
-
+    from stages.kradar.zarr_io import open_group
     from stages.training.data import load_stats
 
     frames = read_frames(inputs["ingest"])
@@ -48,7 +47,7 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
     def ids_in(art: Artifact, store: str) -> set[str]:
         ids: set[str] = set()
         for seq in art.parts:
-            group = zarr.open_group(str(art.part(seq) / store), mode="r")
+            group = open_group(art.part(seq) / store)
             ids.update(str(x) for x in group["frame_id"][:])
         return ids
 
@@ -72,7 +71,7 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
         raise ValueError(f"teacher artifact {teacher.key[:12]}: outputs lack {e}") from e
     if cfg.pool == "avg" and grid[0] * grid[1] != n_tokens:
         raise ValueError(f"teacher grid {grid} does not give its {n_tokens} tokens")
-    first = zarr.open_group(str(project.part(project.parts[0]) / "radar.zarr"), mode="r")["radar"]
+    first = open_group(project.part(project.parts[0]) / "radar.zarr")["radar"]
     in_channels, input_shape = int(first.shape[1]), [int(first.shape[2]), int(first.shape[3])]
     if in_channels != len(stats["channel"]):
         raise ValueError(f"radar.zarr has {in_channels} channels, stats.json "

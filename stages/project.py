@@ -58,7 +58,8 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
                                   frame["files"]["tesseract"])
             bad.append({"frame_id": frame["frame_id"], "reason": result,
                         "file": root_relative(frame["files"]["tesseract"])})
-            continue  # its chunk stays at the NaN fill value
+            radar[i] = np.nan  # a stored NaN chunk: a missing one means damage (zarr_io)
+            continue
         radar[i] = result
         values = result.reshape(len(names), -1).astype(np.float64)
         total += values.sum(axis=1)

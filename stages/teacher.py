@@ -129,7 +129,7 @@ def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str,
     tokens = group.create_array(
         "tokens", shape=(len(frames), n_tok, dim), chunks=(FRAME_CHUNK, n_tok, dim),
         dtype="float32", dimension_names=["frame", "token", "dim"],
-        compressors=zarr.codecs.ZstdCodec(level=3),
+        compressors=zarr.codecs.ZstdCodec(level=3), config={"write_empty_chunks": True},
         attributes={"coordinates": "frame_id", "grid": list(grid),
                     "teacher": cfg.model_path or ("siglip_prior" if prior else "demo")})
     ids = group.create_array("frame_id", shape=(len(frames),), dtype=str,

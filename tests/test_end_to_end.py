@@ -22,11 +22,10 @@ def _pipeline(store: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def first_run(tmp_path_factory):
-    store = tmp_path_factory.mktemp("store")
-    proc = _pipeline(store, "run", "-c", "test", "--until", "score", "--json")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return store, json.loads(proc.stdout)
+def first_run(built_test_store):
+    # The session's one build of the test profile (tests/conftest.py), shared with the store
+    # robustness tests, which work on copies of it.
+    return built_test_store.path, built_test_store.summary
 
 
 def test_every_stage_runs_and_the_report_is_written(first_run):

@@ -28,7 +28,7 @@ def power_channels(names: list[str]) -> list[int]:
 
 def load_heatmap(project: Artifact, seq, frame_id: str):
     """(map (range, azimuth), range_m, azimuth_deg) for one frame, or None if it is not stored."""
-    import zarr
+    from stages.kradar.zarr_io import open_group
 
     try:
         path = project.part(str(seq)) / "radar.zarr"
@@ -36,7 +36,7 @@ def load_heatmap(project: Artifact, seq, frame_id: str):
         return None
     if not path.exists():
         return None
-    group = zarr.open_group(str(path), mode="r")
+    group = open_group(path)
     ids = group["frame_id"][:]
     hits = [i for i, s in enumerate(ids.tolist()) if _matches(s, frame_id)]
     if not hits:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -20,14 +21,27 @@ from typing import Any
 MANIFEST = "checkpoint.json"
 
 
+def _replace_or_clean(tmp: str, path: Path, write) -> None:  # noqa: ANN001
+    """Run `write(tmp)`, then rename tmp over `path`; on any failure (a full disk) remove tmp."""
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+
+    def write(name: str) -> None:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+
+    _replace_or_clean(tmp, path, write)
 
 
 def save_tensors_atomic(path: Path, tensors: dict, metadata: dict[str, str] | None = None) -> None:
@@ -36,8 +50,8 @@ def save_tensors_atomic(path: Path, tensors: dict, metadata: dict[str, str] | No
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
-    save_file({k: v.detach().contiguous() for k, v in tensors.items()}, tmp, metadata=metadata)
-    os.replace(tmp, path)
+    _replace_or_clean(tmp, path, lambda name: save_file(
+        {k: v.detach().contiguous() for k, v in tensors.items()}, name, metadata=metadata))
 
 
 def optimizer_tensors(optimizer) -> dict:
@@ -85,7 +99,11 @@ def save_checkpoint(scratch: Path, step: int, tensors: dict, meta: dict) -> None
 
 
 def load_checkpoint(scratch: Path) -> tuple[dict, dict] | None:
-    """(tensors, manifest) of the last complete checkpoint in `scratch`, or None."""
+    """(tensors, manifest) of the last complete checkpoint in `scratch`, or None.
+
+    A checkpoint holding a non-finite value (a run that diverged, a damaged file) is never
+    resumed: it is removed with a note and None returned, so training starts over. (A forced
+    run gets an emptied scratch directory from the runner, so never resumes at all.)"""
     from safetensors import safe_open
     from safetensors.torch import load_file
 
@@ -101,7 +119,16 @@ def load_checkpoint(scratch: Path) -> tuple[dict, dict] | None:
         raise ValueError(f"{manifest_path}: unreadable checkpoint ({e})") from e
     if stored_step != meta["step"]:
         raise ValueError(f"{path}: holds step {stored_step}, {manifest_path} says {meta['step']}")
-    return load_file(str(path)), meta
+    tensors = load_file(str(path))
+    bad = next((k for k, v in tensors.items() if v.is_floating_point() and not v.isfinite().all()),
+               None)
+    if bad is not None:
+        print(f"note: {path} (step {meta['step']}) holds non-finite values ({bad}); not "
+              f"resuming from it, training starts over", file=sys.stderr)
+        manifest_path.unlink(missing_ok=True)
+        path.unlink(missing_ok=True)
+        return None
+    return tensors, meta
 
 
 def save_align(out: Path, encoder, projector, head, config: dict) -> None:

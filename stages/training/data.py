@@ -55,21 +55,21 @@ class ZarrFrames(Dataset):
 
     def _open(self, seq: str):
         if seq not in self._arrays:
-            import zarr
+            from stages.kradar.zarr_io import open_group
 
             path = self._path(seq)
             if not path.exists():
                 raise FileNotFoundError(f"missing Zarr partition {path}")
-            group = zarr.open_group(str(path), mode="r")
+            group = open_group(path)
             if self.array not in group:
                 raise KeyError(f"{path} has no array {self.array!r}")
             self._arrays[seq] = group[self.array]
         return self._arrays[seq]
 
     def _rows(self, seq: str) -> dict[str, int]:
-        import zarr
+        from stages.kradar.zarr_io import open_group
 
-        group = zarr.open_group(str(self._path(seq)), mode="r")
+        group = open_group(self._path(seq))
         if "frame_id" not in group:
             raise KeyError(f"{self._path(seq)} has no 'frame_id' coordinate array")
         ids = [str(x) for x in group["frame_id"][:]]

@@ -112,3 +112,23 @@ def test_lock_of_dead_owner_expires_live_one_holds(tmp_path):
     assert other.try_acquire() is True
     other.release()
     assert not path.exists()
+
+
+def test_breaking_a_dead_lock_tells_of_no_owner(tmp_path):
+    """After a dead lock is broken there is nobody to wait for: no 'pid None on None'."""
+    path = tmp_path / "k.lock"
+    path.write_text(json.dumps({"pid": 2**22 + 11, "host": os.uname().nodename, "proc_start": 1}))
+    told: list[dict] = []
+    Lock(path).acquire(on_wait=told.append)
+    assert told == []
+    told_live: list[dict] = []
+    waiter = Lock(path, poll_s=0.01)
+    import threading
+    t = threading.Thread(target=waiter.acquire, kwargs={"on_wait": told_live.append})
+    t.start()
+    import time
+    time.sleep(0.1)
+    path.unlink()  # the holder (this process) releases
+    t.join(5)
+    assert [o["pid"] for o in told_live] == [os.getpid()]
+    waiter.release()

@@ -273,3 +273,20 @@ def test_simulated_extras_hold_out_test_weathers():
     assert {w: test[w] for w in ("normal", "fog", "lightsnow", "heavysnow")} == \
         {"normal": 3, "fog": 3, "lightsnow": 3, "heavysnow": 3}
     assert not {conditions(s, 0).weather for s in split.train + split.val} & {"fog", "lightsnow"}
+
+
+def test_a_missing_zarr_chunk_raises_instead_of_reading_as_nan(tmp_path):
+    from stages.kradar.zarr_io import MissingChunkError, create_radar, open_radar
+
+    radar = create_radar(tmp_path, ["1/0", "1/1", "1/2"], ["a"], np.arange(4.0), np.arange(3.0))
+    radar[0], radar[1], radar[2] = 1.0, np.nan, 2.0  # an all-NaN frame is a stored chunk too
+    chunks = tmp_path / "radar.zarr" / "radar" / "c"
+    assert sorted(p.name for p in chunks.iterdir()) == ["0", "1", "2"]
+    assert np.isnan(open_radar(tmp_path)[0][1]).all()
+    (chunks / "2" / "0" / "0" / "0").unlink()
+    array, _ = open_radar(tmp_path)
+    assert array[0].sum() == 12.0
+    with pytest.raises(MissingChunkError, match=r"radar/c/2/0/0/0: Zarr chunk is missing"):
+        array[2]
+    with pytest.raises(MissingChunkError):
+        array[:]

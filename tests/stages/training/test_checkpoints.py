@@ -60,3 +60,27 @@ def test_only_the_current_checkpoint_is_kept_and_mismatch_is_detected(tmp_path):
     with pytest.raises(ValueError, match="holds step 2"):
         load_checkpoint(tmp_path)
     assert load_checkpoint(tmp_path / "nothing-here") is None
+
+
+def test_a_checkpoint_with_non_finite_values_is_never_resumed(tmp_path, capsys):
+    model, opt = _model_and_opt()
+    state = training_state(model, opt)
+    save_checkpoint(tmp_path, 3, state, {"losses": [1.0]})
+    assert load_checkpoint(tmp_path) is not None
+    bad = {k: v.clone() for k, v in state.items()}
+    name = next(k for k, v in bad.items() if v.is_floating_point() and v.numel() > 1)
+    bad[name].view(-1)[0] = float("nan")
+    save_checkpoint(tmp_path, 4, bad, {"losses": [float("nan")]})
+    assert load_checkpoint(tmp_path) is None
+    assert f"non-finite values ({name})" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # removed: a later run starts over, not from NaN
+
+
+def test_a_forced_run_gets_an_empty_scratch_dir(tmp_path):
+    from artifacts.store import Store
+
+    store = Store(tmp_path)
+    scratch = store.scratch_dir("align", "k" * 64)
+    (scratch / "checkpoint.json").write_text("{}")
+    assert store.scratch_dir("align", "k" * 64) == scratch and any(scratch.iterdir())
+    assert not any(store.scratch_dir("align", "k" * 64, fresh=True).iterdir())

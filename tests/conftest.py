@@ -3,29 +3,12 @@ once (about a minute on 2 cores) and tests that damage a store work on copies of
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def pipeline(*args: str, store: Path | None = None, prefix: tuple[str, ...] = (),
-             script: Path | None = None, env: dict[str, str] | None = None,
-             timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run the real CLI (`python -m pipeline ARGS [--store STORE]`) in a subprocess, under
-    `prefix` (e.g. unshare), or through `script` (a wrapper that runs the pipeline module)."""
-    full_env = {**os.environ, "PIPELINE_PROGRESS": "0", "PYTHONPATH": str(ROOT), **(env or {})}
-    cmd = [*prefix, sys.executable, *([str(script)] if script else ["-m", "pipeline"]), *args]
-    if store is not None:
-        cmd += ["--store", str(store)]
-    return subprocess.run(cmd, cwd=ROOT, env=full_env, capture_output=True, text=True,
-                          timeout=timeout)
+from cli_run import pipeline
 
 
 @dataclass
@@ -42,6 +25,6 @@ class BuiltStore:
 @pytest.fixture(scope="session")
 def built_test_store(tmp_path_factory) -> BuiltStore:
     store = tmp_path_factory.mktemp("built") / "store"
-    proc = pipeline("run", "-c", "test", "--until", "score", "--json", store=store)
+    proc = pipeline("run", "-c", "test", "--until", "score", "--json", store=store, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return BuiltStore(store, json.loads(proc.stdout))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, pipeline
+from cli_run import ROOT, pipeline
 
 FAULTS = ROOT / "tests" / "fault_inject.py"
 
@@ -142,3 +142,16 @@ def test_disk_full_at_commit_is_a_message_and_leaves_nothing_partial(built_test_
     after = store / "objects" / "captions" / _key(store, "captions") / "manifest.json"
     assert after.read_bytes() == before  # the committed artifact is untouched
     assert pipeline("verify", store=store).returncode == 0
+
+
+def test_a_forced_run_never_resumes_a_checkpoint(built_test_store, tmp_path):
+    # A checkpoint left in align's scratch (here one that names a missing file, so resuming it
+    # would fail): --force starts over instead. Non-finite checkpoints: test_checkpoints.py.
+    store = built_test_store.copy(tmp_path / "store")
+    scratch = store / "scratch" / "align" / _key(store, "align")
+    scratch.mkdir(parents=True)
+    (scratch / "checkpoint.json").write_text(json.dumps({"step": 2, "file": "ckpt-2.safetensors"}))
+    forced = pipeline("run", "-c", "test", "--only", "align", "--force", "--json", store=store)
+    assert forced.returncode == 0, forced.stderr
+    assert [s["action"] for s in json.loads(forced.stdout)["stages"]][-1] == "ran"
+    assert not scratch.exists()  # committed: scratch removed

@@ -13,18 +13,22 @@ from cli_run import pipeline
 
 @dataclass
 class BuiltStore:
-    path: Path              # a store holding every stage of the `test` profile
+    path: Path              # a store holding every stage of the `test` profile (tests may add)
     summary: dict           # the `run --json` output of the run that built it
+    pristine: Path          # a copy taken right after the build, which no test touches
 
     def copy(self, dest: Path) -> Path:
-        """A private copy (hard links would share inodes, so damage would reach the original)."""
-        shutil.copytree(self.path, dest, symlinks=True)
+        """A private copy of the store as built (a copy, not hard links: damage done to it
+        must not reach the original)."""
+        shutil.copytree(self.pristine, dest, symlinks=True)
         return dest
 
 
 @pytest.fixture(scope="session")
 def built_test_store(tmp_path_factory) -> BuiltStore:
-    store = tmp_path_factory.mktemp("built") / "store"
+    base = tmp_path_factory.mktemp("built")
+    store = base / "store"
     proc = pipeline("run", "-c", "test", "--until", "score", "--json", store=store, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return BuiltStore(store, json.loads(proc.stdout))
+    shutil.copytree(store, base / "pristine", symlinks=True)
+    return BuiltStore(store, json.loads(proc.stdout), base / "pristine")

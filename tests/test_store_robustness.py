@@ -111,20 +111,23 @@ def test_read_only_store_cached_run_succeeds_and_failures_are_messages(built_tes
 
 @pytest.mark.skipif(not MOUNT, reason="needs root and a mount namespace for a tiny tmpfs")
 def test_a_full_disk_is_a_message_and_leaves_nothing_partial(tmp_path):
-    # A 1 MiB store: `simulate` (3.6 MB of tesseracts) fills it halfway through the stage.
+    # A 1 MiB store: `simulate` (3.6 MB of tesseracts, one partition per sequence) fills it
+    # halfway. Partitions committed before are whole (and kept: nothing computed is lost).
     mnt = tmp_path / "disk"
     mnt.mkdir()
     store = mnt / "store"
-    script = (f'mount -t tmpfs -o size=1m tmpfs "{mnt}" && "$0" "$@"; rc=$?; '
-              f'echo "rc=$rc"; cd "{store}" && find . -name "*.tmp"; find staging -mindepth 2; '
-              f'find objects partitions -mindepth 1 2>/dev/null; echo end')
+    script = (f'mount -t tmpfs -o size=1m tmpfs "{mnt}" && "$0" "$@"; echo "rc=$?"; '
+              f'"$0" -m pipeline verify --store "{store}" >/dev/null; echo "verify=$?"; '
+              f'cd "{store}" && find . -name "*.tmp"; find staging -mindepth 2; '
+              f'find objects -mindepth 1 2>/dev/null; echo end')
     proc = pipeline("run", "-c", "test", "--until", "ingest", store=store,
                     prefix=("unshare", "-m", "sh", "-c", script))
     _no_traceback(proc)
     assert "rc=1" in proc.stdout, (proc.stdout, proc.stderr)
     assert "No space left on device" in proc.stderr and "disk is full" in proc.stderr, proc.stderr
-    listing = proc.stdout.split("rc=1", 1)[1].split()
-    assert listing == ["end"], listing  # no temp file, no staging dir, nothing committed
+    assert "verify=0" in proc.stdout, proc.stdout  # what was committed is intact
+    listing = proc.stdout.split("verify=0", 1)[1].split()
+    assert listing == ["end"], listing  # no temp file, no staging dir, no artifact
 
 
 def test_disk_full_at_commit_is_a_message_and_leaves_nothing_partial(built_test_store, tmp_path):

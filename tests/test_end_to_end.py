@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ["simulate", "ingest", "project", "captions", "lm_prior", "siglip_prior", "teacher", "align",
-          "finetune", "decode", "score"]
+          "detect", "finetune", "decode", "score"]
 
 
 def _pipeline(store: Path, *args: str) -> subprocess.CompletedProcess:

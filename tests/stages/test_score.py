@@ -178,7 +178,7 @@ def test_score_user_predictions_file_scores_the_split(fixture, tmp_path):
                                     qualitative_per_weather=1), no_decode, out, root / "scratch")
     s = json.loads((out / "scores.json").read_text())
     assert s["overall"]["n_frames"] == 8
-    assert s["parse_status"] == {"ok": 4, "partial": 0, "failed": 0, "missing": 4}
+    assert s["parse_status"] == {"ok": 4, "partial": 0, "failed": 0, "missing": 4, "no_input": 0}
     assert s["overall"]["parse_failure_rate"] == 0.0  # missing is empty, not a parse failure
     assert s["overall"]["precision"] == 1.0 and 0 < s["overall"]["recall"] < 1
     assert s["ignored_lines"] == {"other_split": 1, "unknown": 1}

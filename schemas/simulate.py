@@ -33,9 +33,12 @@ class SimulateOutputs(Outputs):
 
 def simulated_sequences(cfg: SimulateConfig) -> list[int]:
     """The sequences a simulate config writes: its list, else the paper's 19 (Table II) and the
-    demo's extra train sequences. Static, so keys are computed without importing the simulator."""
-    from .ingest import DEMO_EXTRA_TRAIN, PAPER_TEST, PAPER_TRAIN, PAPER_VAL
+    demo's extra train, val and test sequences (as stages.kradar.simulator.simulate_tree).
+    Static, so keys are computed without importing the simulator."""
+    from .ingest import (DEMO_EXTRA_TEST, DEMO_EXTRA_TRAIN, DEMO_EXTRA_VAL, PAPER_TEST,
+                         PAPER_TRAIN, PAPER_VAL)
 
     if cfg.sequences is not None:
         return sorted(set(cfg.sequences))
-    return sorted(PAPER_TRAIN + PAPER_VAL + PAPER_TEST) + DEMO_EXTRA_TRAIN
+    return sorted(PAPER_TRAIN + PAPER_VAL + PAPER_TEST + DEMO_EXTRA_TRAIN + DEMO_EXTRA_VAL
+                  + DEMO_EXTRA_TEST)

@@ -28,7 +28,7 @@ def long_sequence(tmp_path_factory):
     root = base / "tree"
     simulate_tree(root, "test", [SEQ], N_FRAMES, seed=5)
     cfg = IngestConfig(source="kradar", roots=[str(root)], geometry="test",
-                       split=SplitConfig(train=[SEQ], val=[], test=[]))
+                       split=SplitConfig(train=[SEQ], val=[], test=[]), heldout_weathers=[])
     out = base / "ingest"
     part = out / "parts" / str(SEQ)
     part.mkdir(parents=True)

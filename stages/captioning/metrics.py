@@ -144,6 +144,13 @@ def _natural(s: str):
     return (0, int(s), "") if s.isdigit() else (1, 0, s)
 
 
+def _draw_counts(rng: np.random.Generator, b: int, n: int) -> np.ndarray:
+    """(b × n) counts: each of b replicates draws n of n items with replacement."""
+    draws = rng.integers(0, n, size=(b, n))
+    return np.bincount((np.arange(b)[:, None] * n + draws).ravel(),
+                       minlength=b * n).reshape(b, n)
+
+
 def stratum_replicates(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
                        block: int = 100) -> dict[str, np.ndarray]:
     """Bootstrap replicate sums per stratum: {stratum: (n_boot × width)}, each replicate
@@ -158,10 +165,7 @@ def stratum_replicates(stats: np.ndarray, strata: Sequence, n_boot: int, seed: i
         reps = []
         for start in range(0, n_boot, block):
             b = min(block, n_boot - start)
-            draws = rng.integers(0, n, size=(b, n))
-            w = np.bincount((np.arange(b)[:, None] * n + draws).ravel(),
-                            minlength=b * n).reshape(b, n)
-            reps.append(w @ part)
+            reps.append(_draw_counts(rng, b, n) @ part)
         out[name] = np.concatenate(reps) if reps else np.zeros((0, stats.shape[1]))
     return out
 
@@ -202,9 +206,7 @@ def sequence_replicates(stats: np.ndarray, weather: Sequence, seq: Sequence, n_b
         reps = []
         for start in range(0, n_boot, block):
             b = min(block, n_boot - start)
-            picks = rng.integers(0, k, size=(b, k))
-            mult = np.bincount((np.arange(b)[:, None] * k + picks).ravel(),
-                               minlength=b * k).reshape(b, k)
+            mult = _draw_counts(rng, b, k)
             acc = np.zeros((b, stats.shape[1]))
             for j, s in enumerate(members):
                 part = stats[rows[s]]

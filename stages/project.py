@@ -53,6 +53,8 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
             "file": root_relative(f["files"]["tesseract"])} for f in frames
            if "tesseract" in f.get("faults", {})]
     todo = [i for i, f in enumerate(frames) if "tesseract" not in f.get("faults", {})]
+    for i in sorted(set(range(len(frames))) - set(todo)):
+        radar[i] = np.nan  # stored, so the chunk exists: a missing chunk means damage (zarr_io)
     tasks = [(frames[i]["files"]["tesseract"], geo.name, cfg.channels, cfg.inflater)
              for i in todo]
     results = _map_frames(tasks, cfg.scheduler, cfg.workers)

@@ -77,7 +77,8 @@ def test_manifests_count_the_bad_frames(bad_run):
     assert arts["align"]["outputs"]["excluded_frames"] == {"train": 2, "val": 1}
     # finetune (radar encoder): only the radar frames; a missing camera does not matter to it
     assert arts["finetune"]["outputs"]["excluded_frames"] == {"train": 1, "val": 1}
-    assert arts["decode"]["outputs"]["no_input_frames"] == 2
+    # decode covers val and test (val decides, test reports): seq 5 (val), 18 and 38 (test)
+    assert arts["decode"]["outputs"]["no_input_frames"] == 3
     assert "masked 2 train and 1 val frame(s)" in stderr
 
 
@@ -104,6 +105,8 @@ def test_test_frames_without_radar_are_scored_empty_in_the_denominator(bad_run):
            if b["frame_id"].split("/")[0] in ("18", "38")}
     rows = [json.loads(x) for x in
             (Path(arts["decode"]["path"]) / "predictions.jsonl").read_text().splitlines()]
+    assert len(rows) == 18                                 # 6 val + 12 test frames
+    rows = [r for r in rows if r["frame_id"].split("/")[0] in ("18", "38")]   # test sequences
     assert len(rows) == 12
     empty = {r["frame_id"] for r in rows if r.get("no_input")}
     assert empty == bad and all(r["text"] == "" for r in rows if r.get("no_input"))

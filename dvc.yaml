@@ -164,6 +164,7 @@ stages:
     - stages/kradar/scene.py
     - stages/siglip_prior.py
     - stages/training/__init__.py
+    - stages/training/precision.py
     - stages/training/schedule.py
     - stages/vlm/__init__.py
     - stages/vlm/siglip.py
@@ -230,6 +231,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/precision.py
     - stages/training/schedule.py
     - stages/training/seed.py
     - .pipeline/refs/ingest.json
@@ -272,6 +274,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/precision.py
     - stages/training/schedule.py
     - stages/training/seed.py
     - stages/vlm/__init__.py
@@ -325,6 +328,7 @@ stages:
     - stages/training/__init__.py
     - stages/training/checkpoint.py
     - stages/training/data.py
+    - stages/training/precision.py
     - stages/vlm/__init__.py
     - stages/vlm/captioner.py
     - stages/vlm/data.py

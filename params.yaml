@@ -61,6 +61,7 @@ siglip_prior:             # demo stand-in for SigLIP's web pretraining (teacher.
   holdout: 400
   epochs: 3
   batch_size: 64
+  precision: auto         # auto (bf16 on a CPU with AMX/AVX512-BF16, else fp32) | bfloat16 | float32
   lr: 0.002
   weight_decay: 0.05
   invariance: 0.1         # pull a scene's tokens under two looks together (0: one view)
@@ -83,7 +84,9 @@ teacher:
 align:
   pool: avg               # avg | xattn
   output_norm: layernorm  # layernorm | none (the paper's failure mode)
-  output_stride: 32       # 32 (ResNet-18) | 16 | 8 (dilated layer3/4; decision 0069)
+  output_stride: auto     # auto: 32 (ResNet-18) where layer4 has the token grid's cells, else
+                          # 16 | 8 (dilated layer3/4): 8 here, an 8×4 map (decisions 0069, 0201)
+  precision: auto         # auto (bf16 on a CPU with AMX/AVX512-BF16 or a bf16 GPU) | bfloat16 | float32
   epochs: 2
   batch_size: 16
   lr: 0.001
@@ -139,6 +142,7 @@ finetune:
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
+  precision: auto         # auto (bf16 autocast where the hardware has bf16 units) | bfloat16 | float32
   epochs: 6               # chosen on the val caption loss (docs/performance.md)
   batch_size: 16
   lr: 0.002
@@ -157,6 +161,7 @@ decode:
   batch_size: 32
   swap_test: true         # decode again with the radar input replaced by zeros and by noise
   seed: 0
+  precision: auto         # auto (bf16 autocast where the hardware has bf16 units) | bfloat16 | float32
 
 score:
   predictions: null       # a predictions JSONL to score instead of decode's output

@@ -3,14 +3,17 @@ from __future__ import annotations
 
 from typing import Literal
 
-from .base import (AzimuthDeg, BatchSize, Decay, Epochs, Fraction, LearningRate, Outputs, Procs,
+from .base import (AzimuthDeg, BatchSize, Decay, Epochs, Fraction, LearningRate, Outputs, Precision, Procs,
                    RangeM, Section, Seed, Steps, Workers)
 
 
 class AlignConfig(Section):
     pool: Literal["avg", "xattn"] = "avg"  # avg: teacher.grid tokens; xattn: one query per token
     output_norm: Literal["layernorm", "none"] = "layernorm"
-    output_stride: Literal[32, 16, 8] = 32  # ResNet-18 layer4 stride; 16/8 dilate (decision 0069)
+    # ResNet-18 layer4 stride; 16/8 dilate layer4 (and layer3). auto: 32 (the paper's network)
+    # where its layer4 map has the token grid's cells on each axis, else 16 or 8 (decision 0201)
+    output_stride: Literal["auto", 32, 16, 8] = "auto"
+    precision: Precision = "auto"  # bf16 autocast where the CPU/GPU has bf16 units (decision 0201)
     epochs: Epochs = 2  # demo: 48 extra sequences give 300 steps (decision 0068)
     batch_size: BatchSize = 16
     lr: LearningRate = 1e-3
@@ -30,6 +33,8 @@ class AlignOutputs(Outputs):
     # token_norm_embedding (null without a VLM directory), and a few more
     metrics: dict[str, float | None]
     excluded_frames: dict[str, int] = {}   # per split: masked for unreadable radar/camera data
+    output_stride: int = 32           # what `output_stride` resolved to for the input shape
+    precision_used: str = "float32"   # what `precision` resolved to on the machine that ran it
     channels: int
     n_tokens: int
     hidden_size: int

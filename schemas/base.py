@@ -25,7 +25,7 @@ class Outputs(BaseModel):
 
 # A config value naming a file whose *content* (not its path) belongs in the recipe key,
 # e.g. `score.predictions`: the runner replaces it by the file's digest when hashing.
-from typing import Annotated  # noqa: E402
+from typing import Annotated, Literal  # noqa: E402
 
 from pydantic import Field  # noqa: E402
 
@@ -41,6 +41,8 @@ Steps = Annotated[int, Field(ge=1, le=100_000_000)]
 BatchSize = Annotated[int, Field(ge=1, le=65_536)]
 Procs = Annotated[int, Field(ge=1, le=1024)]               # processes / ranks (>= 1)
 Workers = Annotated[int, Field(ge=0, le=1024)]             # helper processes (0: in-process)
+# auto: bf16 autocast on a CPU with AMX/AVX512-BF16 or a bf16 GPU, else fp32 (decision 0201)
+Precision = Literal["auto", "bfloat16", "float32"]
 Count = Annotated[int, Field(ge=1, le=100_000_000)]        # anything of which one is the least
 LearningRate = Annotated[float, Field(gt=0, le=10)]
 Decay = Annotated[float, Field(ge=0, le=10)]               # weight decay, loss weights (0: off)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from .base import BatchSize, Outputs, Section, Seed
+from .base import BatchSize, Outputs, Precision, Section, Seed
 
 
 class DecodeConfig(Section):
@@ -11,6 +11,7 @@ class DecodeConfig(Section):
     batch_size: BatchSize = 32
     swap_test: bool = True   # also decode with radar tokens replaced by zeros and by noise
     seed: Seed = 0  # of the swap test's noise
+    precision: Precision = "auto"  # bf16 autocast where the CPU/GPU has bf16 units (decision 0201)
 
 
 class DecodeOutputs(Outputs):

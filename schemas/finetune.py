@@ -5,7 +5,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import (BatchSize, Epochs, Fraction, ImageSize, LearningRate, Outputs, Procs, Section,
+from .base import (BatchSize, Epochs, Fraction, ImageSize, LearningRate, Outputs, Precision, Procs, Section,
                    Seed, Steps)
 
 
@@ -17,6 +17,7 @@ class FinetuneConfig(Section):
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)
     lora_dropout: float = Field(0.0, ge=0, lt=1)
+    precision: Precision = "auto"  # bf16 autocast where the CPU/GPU has bf16 units (decision 0201)
     epochs: Epochs = 6  # demo: chosen by the val caption loss (docs/performance.md)
     batch_size: BatchSize = 16  # global batch (split over nproc ranks)
     lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4
@@ -43,4 +44,5 @@ class FinetuneOutputs(Outputs):
     n_tokens: int = 16
     trainable_params: dict[str, int] = {}
     excluded_frames: dict[str, int] = {}  # per split: masked for unreadable sensor data
+    precision_used: str = "float32"   # what `precision` resolved to on the machine that ran it
     val_losses: list[float] = []     # teacher-forced caption loss on the val split, per epoch

@@ -40,6 +40,8 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
          vlm: VlmConfig) -> dict:
     """Everything training needs, as JSON (torchrun workers read it from `scratch/job.json`)."""
     from stages.kradar.zarr_io import open_group
+    from stages.nn.radar_encoder import auto_output_stride
+    from stages.training.precision import resolve as resolve_precision
     from stages.training.data import bad_frames, load_stats, usable
 
     frames = read_frames(inputs["ingest"])
@@ -90,6 +92,8 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
     if cfg.batch_size % cfg.nproc:
         raise ValueError(f"align.batch_size {cfg.batch_size} is not divisible by "
                          f"align.nproc {cfg.nproc} (each rank takes an equal share)")
+    stride = (auto_output_stride(input_shape, grid) if cfg.output_stride == "auto"
+              else cfg.output_stride)
     by_id = {r["frame_id"]: r for r in frames}
     labels = {s: [probe_labels(by_id[f], cfg) for f in ids] for s, ids in split_ids.items()}
     return {
@@ -101,12 +105,13 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
         "model": {
             "encoder": {"in_channels": in_channels, "pool": cfg.pool, "grid": grid,
                         "n_queries": n_tokens, "input_shape": input_shape,
-                        "output_stride": cfg.output_stride},
+                        "output_stride": stride},
             "projector": {"in_dim": 512, "hidden": vlm.hidden_size,
                           "output_norm": cfg.output_norm},
             "head": {"hidden": vlm.hidden_size, "teacher_dim": teacher_dim},
         },
         "n_tokens": n_tokens, "scratch": str(scratch),
+        "precision": resolve_precision(cfg.precision),  # what `auto` is on this machine
     }
 
 
@@ -159,17 +164,23 @@ def datasets(job: dict, split: str):
                  TeacherTokens(Path(job["teacher_dir"]), ids))
 
 
-def mean_loss(model, dataset, batch_size: int, predict=None) -> float:
+def mean_loss(model, dataset, batch_size: int, predict=None, precision: str = "float32") -> float:
     """Per-frame mean alignment loss over a data set (eval mode, no gradients)."""
     import torch
     from torch.utils.data import DataLoader
+
+    from stages.training.precision import autocast
 
     model.eval()
     total, n = 0.0, 0
     with torch.no_grad():
         for x, y in DataLoader(dataset, batch_size=batch_size):
-            pred = model(x) if predict is None else predict(y)
-            total += float(alignment_loss(pred, y)) * len(y)
+            if predict is None:
+                with autocast(precision):
+                    pred = model(x)
+            else:
+                pred = predict(y)
+            total += float(alignment_loss(pred.float(), y)) * len(y)
             n += len(y)
     return total / n
 
@@ -194,9 +205,11 @@ def _train(job: dict, ctx) -> None:
     from stages.training.checkpoint import (load_checkpoint, restore_training_state,
                                             save_checkpoint, training_state)
     from stages.training.data import chunk_shuffled_order
+    from stages.training.precision import autocast
     from stages.training.seed import seed_everything
 
     cfg = AlignConfig.model_validate(job["cfg"])
+    precision = job["precision"]
     scratch = Path(job["scratch"])
     seed_everything(cfg.seed)
     model = build_model(job["model"])
@@ -233,7 +246,7 @@ def _train(job: dict, ctx) -> None:
             save_checkpoint(scratch, step, training_state(model, opt), meta)
 
     if meta["val_loss_initial"] is None and ctx.is_main:
-        meta["val_loss_initial"] = mean_loss(model, val_set, cfg.batch_size)
+        meta["val_loss_initial"] = mean_loss(model, val_set, cfg.batch_size, precision=precision)
 
     start_epoch, skip = divmod(step, steps_per_epoch)
     for epoch in range(start_epoch, cfg.epochs):
@@ -252,7 +265,9 @@ def _train(job: dict, ctx) -> None:
         for x, y in loader:
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * lr_factor(step, total, warmup)
-            loss = alignment_loss(model(x), y)
+            with autocast(precision):  # bf16 matmuls/convs where they pay (decision 0201)
+                pred = model(x)
+            loss = alignment_loss(pred.float(), y)
             if not torch.isfinite(loss):
                 raise FloatingPointError(
                     f"align: loss {loss.item()} at step {step}: a batch holds a non-finite "
@@ -267,7 +282,7 @@ def _train(job: dict, ctx) -> None:
             if step % cfg.checkpoint_every == 0 and step % steps_per_epoch:
                 checkpoint()
         if ctx.is_main:
-            val = mean_loss(model, val_set, cfg.batch_size)
+            val = mean_loss(model, val_set, cfg.batch_size, precision=precision)
             meta["history"].append({"epoch": epoch + 1, "step": step, "val_loss": val,
                                     "train_loss": sum(losses) / max(1, len(losses))})
             log(f"align: epoch {epoch + 1}/{cfg.epochs} step {step} "
@@ -430,7 +445,9 @@ def run(cfg: AlignConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     save_align(out, model.encoder, model.projector, model.head, config)
     return {"metrics": metrics, "excluded_frames": job["excluded_frames"],
             "channels": job["model"]["encoder"]["in_channels"],
-            "n_tokens": job["n_tokens"], "hidden_size": vlm.hidden_size, "steps": meta["step"]}
+            "n_tokens": job["n_tokens"], "hidden_size": vlm.hidden_size, "steps": meta["step"],
+            "output_stride": job["model"]["encoder"]["output_stride"],
+            "precision_used": job["precision"]}
 
 
 def main(argv: list[str]) -> None:

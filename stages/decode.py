@@ -46,14 +46,19 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
     if not good:
         raise ValueError(f"decode: none of the {len(frame_ids)} val/test frames has readable "
                          f"{sensor} data (project/teacher bad_frames)")
-    captioner, tok, encoder, frames, features = load_model(inputs, vlm, good, scratch)
+    from stages.training.precision import resolve as resolve_precision
+    from stages.vlm.sensors import device
+
+    precision = resolve_precision(cfg.precision, device())
+    captioner, tok, encoder, frames, features = load_model(inputs, vlm, good, scratch, precision)
 
     out.mkdir(parents=True, exist_ok=True)
     runs = {"predictions.jsonl": features}
     if cfg.swap_test:  # the radar (or camera) input tensor replaced, then encoded as usual
         for kind in SUBSTITUTES:
             runs[f"predictions_{kind}.jsonl"] = encode(encoder, frames, f"decode: {kind} input",
-                                                       substitute=kind, seed=cfg.seed)
+                                                       substitute=kind, seed=cfg.seed,
+                                                       precision=precision)
     norms = {}
     for name, feats in runs.items():
         tokens = project(captioner, feats, cfg.batch_size)
@@ -80,7 +85,7 @@ def write_predictions(path: Path, frame_ids: list[str], texts: Mapping[str, str]
 
 
 def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[str],
-               scratch: Path):
+               scratch: Path, precision: str = "float32"):
     """(captioner, tokenizer, encoder, input frames, encoder tokens) for the test frames.
 
     The captioner is the fine-tuned one (adapter checked complete); the encoder is the one in
@@ -106,7 +111,8 @@ def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[s
     if ft_config["encoder"] == "radar":
         _, projector, _ = load_align(align_dir)
         encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
-        features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors"))
+        features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors",
+                                      precision))
     elif ft_config["encoder"] == "radar_scratch":  # trained end to end in Stage 2 (no Stage 1)
         from stages.training.checkpoint import build_align_modules
         from stages.training.data import RadarFrames, load_stats
@@ -118,7 +124,7 @@ def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[s
         project_art = inputs["project"]
         frames = RadarFrames(project_art.path, frame_ids,
                              load_stats(project_art.file("stats.json")))
-        features = encode(encoder, frames, "decode: encoding radar")
+        features = encode(encoder, frames, "decode: encoding radar", precision=precision)
     else:
         from stages.training.data import CameraFrames
 
@@ -129,7 +135,7 @@ def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[s
         encoder.eval()
         projector = Projector(encoder.dim, vlm.hidden_size, norm)
         frames = CameraFrames(camera_records(inputs["ingest"], frame_ids), ft_config["camera_size"])
-        features = encode(encoder, frames, "decode: encoding camera")
+        features = encode(encoder, frames, "decode: encoding camera", precision=precision)
     projector.load_state_dict(load_file(str(ft.file("projector.safetensors"))))
     captioner = RadarCaptioner(lm, projector, tok, ft_config["format"], features.shape[1])
     captioner.eval()
@@ -153,9 +159,12 @@ def project(captioner, features, batch_size: int):
 
 def generate(captioner, tok, tokens, cfg: DecodeConfig, label: str) -> list[str]:
     """Greedy captions in batches of `cfg.batch_size` (left-padded, KV cache)."""
+    from stages.training.precision import autocast
+
     texts = []
     starts = range(0, len(tokens), cfg.batch_size)
     for s in track(starts, f"decode: {label}", total=math.ceil(len(tokens) / cfg.batch_size)):
-        ids = captioner.generate(tokens[s:s + cfg.batch_size], cfg.max_new_tokens)
+        with autocast(cfg.precision, tokens.device):
+            ids = captioner.generate(tokens[s:s + cfg.batch_size], cfg.max_new_tokens)
         texts += [tok.decode(row, skip_special_tokens=True).strip() for row in ids]
     return texts

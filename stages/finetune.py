@@ -45,6 +45,7 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
     """Everything a training process needs, as JSON (it crosses into torchrun ranks): paths,
     configs, train captions, and the frozen encoder's tokens computed once into scratch."""
     from stages.training.data import bad_frames
+    from stages.training.precision import resolve as resolve_precision
     from stages.vlm.data import caption_format, read_captions, split
     from stages.vlm.loading import vlm_dirs
 
@@ -62,18 +63,22 @@ def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, 
         raise ValueError(f"{caps.file('captions.jsonl')}: no train-split captions"
                          + (f" with readable {cfg.encoder} data" if n_train_bad else ""))
     model_dir, tok_dir = vlm_dirs(vlm, inputs)
+    precision = resolve_precision(cfg.precision, device())
     job = {"cfg": cfg.model_dump(mode="json"), "vlm": vlm.model_dump(mode="json"),
            "model_dir": str(model_dir), "tokenizer_dir": str(tok_dir),
            "align_dir": str(inputs["align"].path), "format": fmt,
            "frame_ids": [r["frame_id"] for r in train], "captions": [r[fmt] for r in train],
            "val_frame_ids": [r["frame_id"] for r in val], "val_captions": [r[fmt] for r in val],
            "out": str(out), "scratch": str(scratch),
-           "excluded_frames": {"train": n_train_bad, "val": n_val_bad}}
+           "excluded_frames": {"train": n_train_bad, "val": n_val_bad},
+           "precision": precision}
     if cfg.encoder == "radar":
-        job["features"] = str(encode_radar(inputs, job["frame_ids"], scratch / "features.safetensors"))
+        job["features"] = str(encode_radar(inputs, job["frame_ids"], scratch / "features.safetensors",
+                                           precision))
         if val:
             job["val_features"] = str(encode_radar(inputs, job["val_frame_ids"],
-                                                   scratch / "features_val.safetensors"))
+                                                   scratch / "features_val.safetensors",
+                                                   precision))
     elif cfg.encoder == "radar_scratch":
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -183,7 +188,7 @@ def train_job(job: dict) -> dict:
         val_losses = meta.get("val_losses", [])
 
     captioner.train()  # frozen weights stay frozen; train mode enables gradient checkpointing
-    autocast = _autocast(job["vlm"]["dtype"])
+    autocast = _autocast(job["vlm"]["dtype"], job["precision"])
     dev = device()
     tokens_seen, t0 = 0, time.perf_counter()
     t_epoch = t0
@@ -257,6 +262,7 @@ def train_job(job: dict) -> dict:
                               "seconds": seconds},
                   "val_losses": val_losses, "format": job["format"], "encoder": cfg.encoder,
                   "excluded_frames": job.get("excluded_frames", {}),
+                  "precision_used": job["precision"],
                   "n_tokens": captioner_tokens(captioner), "trainable_params": counts}
         write_json_atomic(Path(job["scratch"]) / "result.json", result)
     ddp.barrier(ctx)
@@ -308,16 +314,16 @@ def captioner_tokens(captioner) -> int:
     return captioner.prompt.count(captioner.image_pad_id)
 
 
-def _autocast(dtype: str):
-    """bf16/fp16 autocast for a half-precision VLM (paper profile); a no-op in float32."""
-    import contextlib
-
+def _autocast(dtype: str, precision: str):
+    """The VLM's own half precision when it is loaded in one (paper profile: bf16/fp16), else
+    bf16 where `finetune.precision` resolves to it on this machine (decision 0201), else none."""
     import torch
 
+    from stages.training.precision import autocast
+
     if dtype == "float32":
-        return contextlib.nullcontext()
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    return torch.autocast(device, dtype=getattr(torch, dtype))
+        return autocast(precision, device())
+    return torch.autocast(device().type, dtype=getattr(torch, dtype))
 
 
 if __name__ == "__main__":  # one torchrun rank (or a resumable single process): the job file

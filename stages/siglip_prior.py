@@ -99,6 +99,7 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
 
     from stages.kradar.camera_corpus import render_corpus
     from stages.vlm.siglip import pixel_values
+    from stages.training.precision import autocast
     from stages.training.schedule import warmup_capped_cosine
 
     if cfg.holdout >= cfg.corpus_size:
@@ -143,7 +144,9 @@ def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scrat
         """Read-out error on every view, plus how far a scene's patch tokens move when only
         its road, light and weather change (appearance the radar cannot see)."""
         b, v = len(idx), pixels.shape[1]
-        tokens = tower(pixel_values=pixels[idx].flatten(0, 1).float()).last_hidden_state
+        with autocast(cfg.precision):  # bf16 where it pays (decision 0201); the loss in fp32
+            tokens = tower(pixel_values=pixels[idx].flatten(0, 1).float()).last_hidden_state
+        tokens = tokens.float()
         readout = ((head(tokens.mean(1)) - z[idx].repeat_interleave(v, 0)) ** 2).mean()
         if v == 1:
             return readout

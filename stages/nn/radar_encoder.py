@@ -4,7 +4,9 @@ with a PETR-style position embedding after layer2 and a token pool after layer4.
 Input (B, C, R, A) → tokens (B, T, 512): T = grid rows·cols (avg pool, paper 4×4 = 16) or
 `n_queries` (cross-attention pool, 32). At full geometry (256×107) layer2 is 32×14 and layer4
 8×4, as in the paper; any smaller geometry works too (the stem and pools are size-agnostic), and
-`output_stride` 8 gives a 4× smaller one the paper's 8×4 layer4 grid (decision 0069).
+`output_stride` 8 gives a 4× smaller one the paper's 8×4 layer4 grid (decisions 0069, 0201):
+`auto_output_stride` picks, per input shape, the paper's stride 32 wherever it leaves at least
+the token grid's cells on each axis, and dilates only where it does not.
 """
 from __future__ import annotations
 
@@ -15,6 +17,26 @@ from torch import Tensor, nn
 
 from .pooling import make_pool
 from .resnet import resnet18
+
+
+STRIDES = (32, 16, 8)  # ResNet-18's, then layer4 (and layer3) dilated instead of strided
+
+
+def layer4_shape(input_shape: tuple[int, int], output_stride: int) -> tuple[int, int]:
+    """The layer4 map's (rows, cols) for a (range, azimuth) input: every stride-2 step of the
+    trunk (conv1, maxpool, layer2-4) rounds up, so it is ceil(size / stride) per axis."""
+    return tuple(-(-int(n) // output_stride) for n in input_shape)
+
+
+def auto_output_stride(input_shape: tuple[int, int], grid: tuple[int, int]) -> int:
+    """The largest stride whose layer4 map has at least `grid` cells on each axis, so no token
+    of the pool is a copy of another (full geometry 256×107: 32, the paper's network, 8×4 cells;
+    demo 64×27: 8, 8×4 cells). A geometry too small for any (the 32×15 test one) gets 8."""
+    for stride in STRIDES:
+        rows, cols = layer4_shape(input_shape, stride)
+        if rows >= grid[0] and cols >= grid[1]:
+            return stride
+    return STRIDES[-1]
 
 
 class PositionEmbedding(nn.Module):

@@ -18,12 +18,15 @@ SUBSTITUTES = ("zeros", "noise")
 
 
 def encode(encoder, frames: Sequence, label: str, substitute: str | None = None,
-           seed: int = 0, batch_size: int = ENCODE_BATCH):
+           seed: int = 0, batch_size: int = ENCODE_BATCH, precision: str = "float32"):
     """Tokens (N, T, D) of `frames` (a data set of input tensors) through `encoder` in eval mode.
 
     `substitute` = "zeros" / "noise" replaces every input tensor by zeros / by seeded N(0, 1)
-    noise of the same shape (the frames are then not read at all)."""
+    noise of the same shape (the frames are then not read at all). `precision` (resolved or
+    `auto`) runs the encoder under bf16 autocast; the tokens are returned in fp32."""
     import torch
+
+    from stages.training.precision import autocast
 
     if substitute not in (None, *SUBSTITUTES):
         raise ValueError(f"unknown swap-test substitute {substitute!r}: expected one of "
@@ -46,6 +49,7 @@ def encode(encoder, frames: Sequence, label: str, substitute: str | None = None,
                 x = torch.randn((b, *shape), generator=gen)
             else:
                 x = torch.stack([frames[i] for i in range(start, start + b)])
-            tokens.append(encoder(x.to(dev)).cpu())
+            with autocast(precision, dev):
+                tokens.append(encoder(x.to(dev)).float().cpu())
     encoder.train(was_training)
     return torch.cat(tokens)

@@ -21,15 +21,17 @@ def device():
     return torch.device("cpu")
 
 
-def encode_radar(inputs: Mapping[str, Artifact], frame_ids: list[str], cache: Path) -> Path:
-    """Frozen Stage 1 encoder tokens (N, T, 512) for `frame_ids`, computed once into `cache`."""
+def encode_radar(inputs: Mapping[str, Artifact], frame_ids: list[str], cache: Path,
+                 precision: str = "float32") -> Path:
+    """Frozen Stage 1 encoder tokens (N, T, 512) for `frame_ids`, computed once into `cache`
+    (in `precision`: the cache lies in the stage's scratch, whose key holds the precision)."""
     if cache.is_file():
         return cache
     from stages.training.checkpoint import save_tensors_atomic
     from stages.vlm.features import encode
 
     encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
-    tokens = encode(encoder, frames, "finetune: encoding radar")
+    tokens = encode(encoder, frames, "encoding radar", precision=precision)
     cache.parent.mkdir(parents=True, exist_ok=True)
     save_tensors_atomic(cache, {"tokens": tokens})
     return cache

@@ -82,6 +82,30 @@ def test_output_stride_dilates_instead_of_striding(stride, grid):
         resnet18(5, output_stride=4)
 
 
+@pytest.mark.parametrize("geometry,stride,cells", [("full", 32, (8, 4)), ("demo", 8, (8, 4)),
+                                                   ("test", 8, (4, 2))])
+def test_auto_stride_gives_distinct_cells_at_every_geometry(geometry, stride, cells):
+    # Issue 12: the radar tokens must resolve the scene across range and azimuth. `auto` keeps
+    # the paper's stride 32 at full geometry and dilates only where the map would be smaller
+    # than the 4 × 4 token grid; the cells of the layer4 map must differ from each other, and
+    # so must the 16 pooled tokens (up to the cell count of the 32 × 15 smoke geometry).
+    from stages.kradar.geometry import geometry as get_geometry
+    from stages.nn.radar_encoder import auto_output_stride, layer4_shape
+
+    g = get_geometry(geometry)
+    shape = (g.n_range, g.n_azimuth)
+    assert auto_output_stride(shape, (4, 4)) == stride
+    assert layer4_shape(shape, stride) == cells
+    enc = RadarEncoder(5, output_stride=stride).eval()
+    with torch.no_grad():
+        x = torch.randn(1, 5, *shape)
+        fmap = enc.feature_map(x)[0].flatten(1).T              # (cells, 512)
+        tokens = enc(x)[0]
+    assert fmap.shape[0] == cells[0] * cells[1]
+    assert len(torch.unique(fmap.round(decimals=4), dim=0)) == cells[0] * cells[1]
+    assert len(torch.unique(tokens.round(decimals=4), dim=0)) == min(16, cells[0] * cells[1])
+
+
 def test_grid_and_query_count_are_configurable():
     with torch.no_grad():
         assert RadarEncoder(5, "avg", grid=(8, 4)).eval()(torch.randn(1, 5, 256, 107)).shape == (1, 32, 512)

@@ -152,7 +152,8 @@ def test_two_ddp_processes_match_one_on_the_same_global_batch(tmp_path):
     results = {}
     for nproc in (1, 2):
         out, scratch = _dirs(tmp_path, f"n{nproc}")
-        cfg = AlignConfig(epochs=1, batch_size=16, nproc=nproc)
+        # fp32: the comparison is of data parallelism, not of bf16 rounding
+        cfg = AlignConfig(epochs=1, batch_size=16, nproc=nproc, precision="float32")
         results[nproc] = (align.run(cfg, arts, out, scratch, vlm=vlm), _state(scratch))
     (o1, s1), (o2, s2) = results[1], results[2]
     assert o1["steps"] == o2["steps"] == 3

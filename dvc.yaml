@@ -113,17 +113,28 @@ stages:
     - params.yaml:
       - lm_prior
       - vlm
+      - captions
     deps:
     - artifacts/__init__.py
     - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
+    - schemas/captions.py
     - schemas/lm_prior.py
     - schemas/vlm.py
     - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/jsonl.py
     - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/camera.py
+    - stages/kradar/camera_corpus.py
+    - stages/kradar/geometry.py
+    - stages/kradar/scene.py
     - stages/lm_prior.py
     - stages/training/__init__.py
     - stages/training/schedule.py
@@ -131,8 +142,11 @@ stages:
     - stages/vlm/configs.py
     - stages/vlm/data.py
     - stages/vlm/prompts.py
+    - stages/vlm/siglip.py
     - stages/vlm/tokenizer.py
+    - stages/vlm/vision.py
     - .pipeline/refs/captions.json
+    - .pipeline/refs/ingest.json
     outs:
     - .pipeline/refs/lm_prior.json:
         cache: false

@@ -69,6 +69,10 @@ def _lm_prior_enabled(cfg: PipelineConfig) -> bool:
     return cfg.lm_prior.enabled and cfg.vlm.path is None
 
 
+def _lm_prior_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
+    return ("captions",) + (("ingest",) if cfg.lm_prior.vision else ())
+
+
 def _with_lm_prior(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
     return lambda cfg: names + (("lm_prior",) if _lm_prior_enabled(cfg) else ())
 
@@ -127,8 +131,9 @@ STAGES: tuple[StageSpec, ...] = (
     StageSpec("project", "stages.project", _always("ingest"), partitioned=True,
               per_sequence=True, shared_splits=("train",)),
     StageSpec("captions", "stages.captions", _always("ingest"), per_sequence=True),
-    StageSpec("lm_prior", "stages.lm_prior", _always("captions"), enabled=_lm_prior_enabled,
-              extra_sections=("vlm",), reads=_splits("train")),
+    # With lm_prior.vision it renders its own scenes at the ingest artifact's camera geometry.
+    StageSpec("lm_prior", "stages.lm_prior", _lm_prior_inputs, enabled=_lm_prior_enabled,
+              extra_sections=("vlm", "captions"), reads=_splits("train")),
     # Its recipe reads only the val frames (a transfer measurement) and the geometry.
     StageSpec("siglip_prior", "stages.siglip_prior", _always("ingest"),
               enabled=_siglip_prior_enabled, reads=_splits("val")),

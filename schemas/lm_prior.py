@@ -1,10 +1,12 @@
-"""`lm_prior` stage (demo profile only): a small Qwen2.5-VL-class LM and tokenizer, pretrained
-text-only on train-split captions, then frozen as the paper freezes Qwen."""
+"""`lm_prior` stage (demo profile only): a small Qwen2.5-VL-class VLM and tokenizer, pretrained
+on train-split captions (text-only, empty image slot) and, with `vision`, as a VLM on rendered
+scenes and their captions (its own vision tower filling the image slot), then frozen as the
+paper freezes Qwen (decisions 0080, 0200)."""
 from __future__ import annotations
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from .base import BatchSize, LearningRate, Outputs, Section, Seed, Steps
+from .base import BatchSize, Count, Fraction, LearningRate, Outputs, Procs, Section, Seed, Steps
 
 
 class LmPriorConfig(Section):
@@ -19,6 +21,19 @@ class LmPriorConfig(Section):
     kv_heads: int = Field(2, ge=1, le=256)
     batch_size: BatchSize = 32
     lr: LearningRate = 2e-3
+    # VLM pretraining (decision 0200): the model's own vision tower + merger learn, jointly with
+    # the LM, to caption rendered random scenes (none a dataset frame) in the captions format.
+    # Off by default until it wins on val (decision 0200); the test profile turns it on.
+    vision: bool = False
+    corpus_size: Count = 2000     # rendered scenes (stages/kradar/camera_corpus.py)
+    holdout: int = Field(64, ge=0, le=100_000)  # of them, held out: true vs shuffled image loss
+    text_fraction: Fraction = 0.5  # share of each batch that is text-only train captions
+    image_tokens: int = Field(16, ge=1, le=4096)  # merged tokens per image (Stage 2's radar tokens)
+    patch_size: int = Field(16, ge=2, le=64)  # pixels; image side = sqrt(tokens) * 2 * patch
+    vision_layers: int = Field(2, ge=1, le=64)
+    vision_width: int = Field(64, ge=8, le=4096)
+    vision_heads: int = Field(2, ge=1, le=64)
+    workers: Procs = 2  # rendering processes; the corpus does not depend on it
 
     @field_validator("kv_heads")
     @classmethod
@@ -28,8 +43,34 @@ class LmPriorConfig(Section):
             raise ValueError(f"must divide heads ({heads})")
         return kv_heads
 
+    @field_validator("image_tokens")
+    @classmethod
+    def _square(cls, n: int) -> int:
+        if round(n ** 0.5) ** 2 != n:
+            raise ValueError("must be a square (4, 9, 16, ...): the merged tokens of a square image")
+        return n
+
+    @field_validator("vision_heads")
+    @classmethod
+    def _vision_heads_divide(cls, heads: int, info: ValidationInfo) -> int:
+        width = info.data.get("vision_width")
+        if width is not None and width % (4 * heads):
+            raise ValueError(f"4 * vision_heads must divide vision_width ({width}): the "
+                             "tower's 2-D rotary embedding splits each head in four")
+        return heads
+
+    @field_validator("holdout")
+    @classmethod
+    def _holdout_fits(cls, holdout: int, info: ValidationInfo) -> int:
+        corpus = info.data.get("corpus_size")
+        if corpus is not None and holdout >= corpus:
+            raise ValueError(f"must be smaller than corpus_size ({corpus})")
+        return holdout
+
 
 class LmPriorOutputs(Outputs):
     vocab_size: int
     n_params: int = 0
+    vision: bool = False   # pretrained as a VLM on rendered scenes
+    n_scenes: int = 0
     metrics: dict[str, float] = {}

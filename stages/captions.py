@@ -18,12 +18,9 @@ _OBJECT_KEYS = ("class", "range_m", "azimuth_deg")
 
 def caption_frame(frame: dict, cfg: CaptionsConfig) -> dict:
     """One captions.jsonl row from one frames.jsonl row."""
-    count, objs = render.select(frame["objects"], top_k=cfg.top_k, max_range_m=cfg.max_range_m,
-                                max_abs_azimuth_deg=cfg.max_abs_azimuth_deg)
+    count, objs, prose, json = render.captions(frame["objects"], cfg)
     return {"frame_id": frame["frame_id"], "seq": frame["seq"], "split": frame["split"],
-            "weather": frame["weather"],
-            "prose": render.prose(count, objs, cfg.prose),
-            "json": render.json_caption(count, objs, with_count=cfg.json_count),
+            "weather": frame["weather"], "prose": prose, "json": json,
             "n_objects": count,
             "objects": [o.as_json() for o in objs]}
 

@@ -1,10 +1,15 @@
-"""`lm_prior` (demo profile): a small Qwen2.5-VL language model with a locally trained tokenizer,
-pretrained text-only on train-split captions, then frozen by `finetune` as the paper freezes Qwen.
+"""`lm_prior` (demo profile): a small Qwen2.5-VL model with a locally trained tokenizer,
+pretrained on captions, then frozen by `finetune` as the paper freezes Qwen.
 
 A randomly initialised frozen LM is no stand-in for a pretrained VLM: with LoRA on q/k only it
 could barely learn the caption grammar. Pretraining on the ChatML conversation (schema prompt,
-empty image slot, caption) gives it a real language prior, the very prior the paper's swap test
-checks the radar tokens can override.
+image slot, caption) gives it a real language prior, the very prior the paper's swap test checks
+the radar tokens can override. Text-only (decision 0080) the image slot is empty. With `vision`
+(decision 0200) the model is pretrained as what Qwen2.5-VL is, a VLM: its own vision tower and
+merger fill the image slot — the same slot, with as many tokens, as Stage 2's radar tokens —
+with rendered random scenes (`stages.kradar.camera_corpus`, none a dataset frame), and learn
+jointly with the LM to caption them in the captions stage's format; a `text_fraction` of each
+batch stays text-only on the train-split captions.
 """
 from __future__ import annotations
 
@@ -13,20 +18,63 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
+from schemas.captions import CaptionsConfig
 from schemas.lm_prior import LmPriorConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import track
 
 
+def corpus(cfg: LmPriorConfig, captions: CaptionsConfig, geometry: str, fmt: str, size: int):
+    """(pixel values (N, 3, S, S) float16, captions in `fmt`) of `cfg.corpus_size` rendered
+    random scenes, captioned by the captions stage's own renderer and settings."""
+    import functools
+
+    import torch
+
+    from stages.captioning import render
+    from stages.kradar.camera_corpus import render_corpus
+    from stages.vlm.siglip import pixel_values
+
+    images, scenes = render_corpus(
+        geometry, cfg.corpus_size, functools.partial(pixel_values, image_size=size),
+        cfg.seed, cfg.workers,
+        progress=lambda it, total: track(it, "lm_prior: rendering scenes", total=total))
+    texts = [render.captions(objects, captions)[3 if fmt == "json" else 2] for objects in scenes]
+    return torch.from_numpy(images[:, 0]), texts
+
+
+def image_caption_loss(model, tok, fmt: str, images, captions: list[str], batch_size: int = 64):
+    """Mean caption cross-entropy (caption tokens only, as Stage 2) of image–caption pairs, the
+    image tokens in the image slot."""
+    import torch
+
+    from stages.vlm.prompts import build_inputs, prompt_ids, target_ids
+    from stages.vlm.vision import image_tokens
+
+    model.eval()
+    total = 0.0
+    with torch.no_grad():
+        for i in range(0, len(captions), batch_size):
+            tokens = image_tokens(model, images[i:i + batch_size].float())
+            prompt = prompt_ids(tok, fmt, tokens.shape[1])
+            batch = build_inputs(model, prompt, tokens,
+                                 [target_ids(tok, c) for c in captions[i:i + batch_size]],
+                                 tok.pad_token_id, tok.convert_tokens_to_ids("<|image_pad|>"))
+            total += float(model(**batch, use_cache=False).loss) * len(tokens)
+    return total / len(captions)
+
+
 def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
-        vlm: VlmConfig) -> dict:
+        vlm: VlmConfig, captions: CaptionsConfig) -> dict:
     import torch
 
     from stages.training.schedule import warmup_capped_cosine
     from stages.vlm.configs import small_config
     from stages.vlm.data import FORMATS, caption_format, read_captions, split
-    from stages.vlm.prompts import SCHEMA_PROMPTS, prompt_ids, prompt_text, positions, target_ids
-    from stages.vlm.tokenizer import special_ids, train_tokenizer
+    from stages.vlm.prompts import (SCHEMA_PROMPTS, build_inputs, prompt_ids, prompt_text,
+                                    positions, target_ids)
+    from stages.vlm.tokenizer import IMAGE_PAD, special_ids, train_tokenizer
+    from stages.vlm.vision import image_size, image_tokens, vision_config
 
     art = inputs["captions"]
     fmt = caption_format(art)
@@ -36,18 +84,36 @@ def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: 
         raise ValueError(f"{art.file('captions.jsonl')}: no train-split captions to pretrain on")
 
     # Both formats and both prompts go into the tokenizer so one tokenizer serves either format.
-    corpus = [r[f] for r in train for f in FORMATS if isinstance(r.get(f), str)]
-    corpus += list(SCHEMA_PROMPTS.values())
-    tok = train_tokenizer(corpus, out / "tokenizer", vocab_size=cfg.vocab_size)
+    corpus_text = [r[f] for r in train for f in FORMATS if isinstance(r.get(f), str)]
+    corpus_text += list(SCHEMA_PROMPTS.values())
+    tok = train_tokenizer(corpus_text, out / "tokenizer", vocab_size=cfg.vocab_size)
     prompt_text(tok, fmt)  # fails early if the chat template cannot render
 
     torch.manual_seed(cfg.seed)
     from transformers import Qwen2_5_VLForConditionalGeneration
 
+    tower = (vision_config(vlm.hidden_size, cfg.image_tokens, cfg.patch_size, cfg.vision_width,
+                           cfg.vision_layers, cfg.vision_heads) if cfg.vision else None)
     config = small_config(len(tok), vlm.hidden_size, cfg.layers, cfg.heads, cfg.kv_heads,
-                          token_ids=special_ids(tok))
+                          token_ids=special_ids(tok), vision=tower)
     model = Qwen2_5_VLForConditionalGeneration(config)
-    model.model.visual.requires_grad_(False)  # never run: radar tokens take the image slot
+    if not cfg.vision:
+        model.model.visual.requires_grad_(False)  # never run: radar tokens take the image slot
+
+    render_s, n_text = 0.0, cfg.batch_size
+    if cfg.vision:
+        if "ingest" not in inputs:
+            raise ValueError("lm_prior.vision is true but no ingest artifact was given (the "
+                             "camera geometry of the rendered scenes comes from it)")
+        t0 = time.perf_counter()
+        images, texts = corpus(cfg, captions, inputs["ingest"].outputs.get("geometry", "demo"),
+                               fmt, image_size(config))
+        render_s = time.perf_counter() - t0
+        n_train = cfg.corpus_size - cfg.holdout
+        pairs = [target_ids(tok, c) for c in texts[:n_train]]
+        vl_prompt = prompt_ids(tok, fmt, cfg.image_tokens)
+        n_text = round(cfg.batch_size * cfg.text_fraction)
+    image_pad = tok.convert_tokens_to_ids(IMAGE_PAD)
 
     # Text-only sequences: the prompt with an empty image slot, then the caption turn.
     prompt = prompt_ids(tok, fmt, 0)
@@ -57,13 +123,9 @@ def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: 
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.01)
     gen = torch.Generator().manual_seed(cfg.seed)
     warmup = max(1, cfg.steps // 20)
-    losses = []
-    t0 = time.perf_counter()
-    model.train()
-    for step in track(range(cfg.steps), "lm_prior: text-only pretraining"):
-        for g in opt.param_groups:
-            g["lr"] = cfg.lr * warmup_capped_cosine(step, cfg.steps, warmup)
-        idx = torch.randint(len(seqs), (min(cfg.batch_size, len(seqs)),), generator=gen)
+
+    def text_loss(n: int):
+        idx = torch.randint(len(seqs), (min(n, len(seqs)),), generator=gen)
         batch = [seqs[i] for i in idx.tolist()]
         length = max(map(len, batch))
         ids = torch.full((len(batch), length), pad, dtype=torch.long)
@@ -72,8 +134,28 @@ def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: 
             ids[i, length - len(s):] = torch.tensor(s)
             mask[i, length - len(s):] = 1
         labels = ids.masked_fill(mask == 0, -100)
-        loss = model(input_ids=ids, attention_mask=mask, position_ids=positions(mask),
+        return model(input_ids=ids, attention_mask=mask, position_ids=positions(mask),
                      labels=labels, use_cache=False).loss
+
+    def image_loss(n: int):
+        idx = torch.randint(n_train, (n,), generator=gen).tolist()
+        batch = build_inputs(model, vl_prompt, image_tokens(model, images[idx].float()),
+                             [pairs[i] for i in idx], pad, image_pad)
+        return model(**batch, use_cache=False).loss
+
+    losses = []
+    t0 = time.perf_counter()
+    model.train()
+    what = "VLM pretraining on rendered scenes" if cfg.vision else "text-only pretraining"
+    for step in track(range(cfg.steps), f"lm_prior: {what}"):
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * warmup_capped_cosine(step, cfg.steps, warmup)
+        n_image = cfg.batch_size - n_text
+        loss = 0.0
+        if n_text:
+            loss = text_loss(n_text) * (n_text / cfg.batch_size)
+        if n_image:
+            loss = loss + image_loss(n_image) * (n_image / cfg.batch_size)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -81,10 +163,23 @@ def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: 
         losses.append(loss.item())
     seconds = time.perf_counter() - t0
 
+    metrics = {}
+    if cfg.vision and cfg.holdout:
+        # Does the LM read the image slot? Held-out scenes' caption loss with their own images
+        # against the same captions with the images of other scenes (rolled by one).
+        hold = slice(n_train, None)
+        metrics["holdout_caption_loss"] = image_caption_loss(model, tok, fmt, images[hold],
+                                                             texts[hold])
+        metrics["holdout_caption_loss_shuffled"] = image_caption_loss(
+            model, tok, fmt, images[hold].roll(1, 0), texts[hold])
     model.eval()
     model.save_pretrained(str(out / "model"))  # safetensors
     tail = losses[-max(1, len(losses) // 10):]
+    metrics.update({"loss_first": losses[0] if losses else float("nan"),
+                    "loss_final": sum(tail) / len(tail) if tail else float("nan"),
+                    "steps": float(cfg.steps), "seconds": seconds})
+    if cfg.vision:
+        metrics["render_seconds"] = render_s
     return {"vocab_size": len(tok), "n_params": sum(p.numel() for p in model.parameters()),
-            "metrics": {"loss_first": losses[0] if losses else float("nan"),
-                        "loss_final": sum(tail) / len(tail) if tail else float("nan"),
-                        "steps": float(cfg.steps), "seconds": seconds}}
+            "vision": cfg.vision, "n_scenes": cfg.corpus_size if cfg.vision else 0,
+            "metrics": metrics}

@@ -133,6 +133,16 @@ lm_prior:
   kv_heads: 2
   batch_size: 32
   lr: 0.002
+  vision: false           # true: pretrain as a VLM, own vision tower on rendered scenes (0200)
+  corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)
+  holdout: 64             # of them, held out: caption loss with true vs shuffled images
+  text_fraction: 0.5      # share of each batch that is text-only train captions (empty slot)
+  image_tokens: 16        # merged tokens per image, as many as Stage 2's radar tokens
+  patch_size: 16          # pixels; image side = sqrt(image_tokens) * 2 * patch_size = 128
+  vision_layers: 2
+  vision_width: 64
+  vision_heads: 2
+  workers: 2              # rendering processes; the corpus does not depend on it
 
 finetune:
   encoder: radar          # radar | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch

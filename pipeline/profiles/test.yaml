@@ -20,6 +20,13 @@ project:
 
 lm_prior:
   steps: 20
+  vision: true            # exercise the VLM pretraining end to end
+  batch_size: 16
+  corpus_size: 32
+  holdout: 8
+  patch_size: 4
+  vision_width: 32
+  workers: 1
 
 siglip_prior:
   corpus_size: 64

@@ -77,3 +77,13 @@ def json_caption(count: int, objects: list[CaptionObject], *, with_count: bool =
     body["objects"] = [{"class": o.cls, "azimuth_deg": half_up(o.azimuth_deg),
                         "range_m": half_up(o.range_m)} for o in objects]
     return json.dumps(body, separators=(",", ":"))
+
+
+def captions(objects: list[dict], cfg) -> tuple[int, list[CaptionObject], str, str]:
+    """(FOV count, described objects, prose, JSON) of one frame's objects under a
+    `CaptionsConfig` (the `captions` stage's rows, and `lm_prior`'s captions of rendered
+    scenes)."""
+    count, objs = select(objects, top_k=cfg.top_k, max_range_m=cfg.max_range_m,
+                         max_abs_azimuth_deg=cfg.max_abs_azimuth_deg)
+    return count, objs, prose(count, objs, cfg.prose), json_caption(count, objs,
+                                                                    with_count=cfg.json_count)

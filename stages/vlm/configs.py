@@ -64,9 +64,10 @@ def qwen25_vl_3b_config():
 
 def small_config(vocab_size: int, hidden_size: int = 128, layers: int = 4, heads: int = 4,
                  kv_heads: int = 2, intermediate_size: int | None = None,
-                 token_ids: dict[str, int] | None = None):
+                 token_ids: dict[str, int] | None = None, vision: dict | None = None):
     """A tiny `Qwen2_5_VLConfig` for the demo: the 3B layout (GQA, tied embeddings, mrope) at
-    small sizes. The vision tower is minimal because radar tokens replace it (it is never run)."""
+    small sizes. `vision`: the vision tower's config when `lm_prior` pretrains it on images
+    (`stages.vlm.vision.vision_config`); else a minimal one that is never run (text-only)."""
     from transformers import Qwen2_5_VLConfig
 
     head_dim = hidden_size // heads
@@ -98,6 +99,7 @@ def small_config(vocab_size: int, hidden_size: int = 128, layers: int = 4, heads
         video_token_id=ids.get("video", 0),
         vision_start_token_id=ids.get("vision_start", 0),
         vision_end_token_id=ids.get("vision_end", 0),
-        vision_config={"depth": 1, "hidden_size": 16, "intermediate_size": 16, "num_heads": 1,
-                       "out_hidden_size": hidden_size, "fullatt_block_indexes": [0]},
+        vision_config=vision or {"depth": 1, "hidden_size": 16, "intermediate_size": 16,
+                                 "num_heads": 1, "out_hidden_size": hidden_size,
+                                 "fullatt_block_indexes": [0]},
     )

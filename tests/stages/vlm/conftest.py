@@ -25,14 +25,17 @@ def tiny_vlm(tmp_path_factory):
     from stage2_synth import captions_artifact
 
     from artifacts.view import Artifact
+    from schemas.captions import CaptionsConfig
     from schemas.lm_prior import LmPriorConfig
     from schemas.vlm import VlmConfig
     from stages import lm_prior
 
     root = tmp_path_factory.mktemp("stage2")
     cap, records = captions_artifact(root / "captions", 48, 16, "json")
-    cfg = LmPriorConfig(steps=30, vocab_size=384, layers=2, batch_size=16)
+    # Text-only (fast); the VLM-pretrained prior has its own tests (test_lm_prior_vision.py)
+    # and the test profile's end-to-end run fine-tunes on it.
+    cfg = LmPriorConfig(steps=30, vocab_size=384, layers=2, batch_size=16, vision=False)
     outputs = lm_prior.run(cfg, {"captions": cap}, root / "lm_prior", root / "scratch",
-                           vlm=VlmConfig(hidden_size=64))
+                           vlm=VlmConfig(hidden_size=64), captions=CaptionsConfig())
     art = Artifact("lm_prior", "l" * 64, root / "lm_prior", {"outputs": outputs})
     return root, cap, records, art

@@ -34,6 +34,8 @@ LEGIT: dict[str, set[int]] = {
     "*.weight_decay": {0},                # 0: no weight decay
     "*.warmup_frac": {0},                 # 0: no warm-up
     "siglip_prior.invariance": {0},       # 0: one view, no two-view term
+    "lm_prior.holdout": {0},              # 0: no held-out scenes (no own/shuffled-image loss)
+    "lm_prior.text_fraction": {0},        # 0: image-caption batches only
     "finetune.lora_dropout": {0},         # 0: no dropout
     "finetune.length_group": {0},         # 0: plain shuffle
     "score.bootstrap": {0},               # 0: no confidence intervals

@@ -146,7 +146,6 @@ stages:
     - stages/vlm/tokenizer.py
     - stages/vlm/vision.py
     - .pipeline/refs/captions.json
-    - .pipeline/refs/ingest.json
     outs:
     - .pipeline/refs/lm_prior.json:
         cache: false

@@ -133,7 +133,7 @@ lm_prior:
   kv_heads: 2
   batch_size: 32
   lr: 0.002
-  vision: true            # pretrain as a VLM: own vision tower on rendered scenes (decision 0200)
+  vision: false           # true: pretrain as a VLM, own vision tower on rendered scenes (0200)
   corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)
   holdout: 64             # of them, held out: caption loss with true vs shuffled images
   text_fraction: 0.5      # share of each batch that is text-only train captions (empty slot)

@@ -19,7 +19,7 @@ def vision_prior(tmp_path_factory):
     cap, _ = captions_artifact(root / "captions", 32, 4, "json")
     ingest = Artifact("ingest", "i" * 64, root / "ingest", {"outputs": {"geometry": "demo"}})
     # Few scenes, many steps: the captions can only be told apart through the image.
-    cfg = LmPriorConfig(steps=150, vocab_size=384, layers=2, batch_size=8, lr=5e-3,
+    cfg = LmPriorConfig(vision=True, steps=150, vocab_size=384, layers=2, batch_size=8, lr=5e-3,
                         corpus_size=8, holdout=0, text_fraction=0.0, image_tokens=4,
                         patch_size=16, vision_width=32, vision_heads=2, workers=1)
     captions = CaptionsConfig()

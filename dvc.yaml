@@ -243,6 +243,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/job.py
     - stages/training/schedule.py
     - stages/training/seed.py
     - .pipeline/refs/ingest.json

@@ -7,7 +7,10 @@ val split decides; the test split is never looked at here.
 
 Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--grid NAME]
   --grid features   map / tokens / pyramid at the demo defaults
-  --grid epochs     20 / 40 / 80 epochs
+  --grid epochs     4 / 8 / 16 epochs      (also: lr, width, layers, finetune)
+
+Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
+seconds of the whole stage (features, training, prediction, threshold choice, val AP).
 """
 from __future__ import annotations
 
@@ -21,7 +24,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 GRIDS = {"features": [{"features": f} for f in ("map", "tokens", "pyramid")],
-         "epochs": [{"epochs": e} for e in (20, 40, 80)],
+         "epochs": [{"epochs": e} for e in (4, 8, 16)],
+         "lr": [{"lr": v} for v in (5e-4, 1e-3, 2e-3)],
+         "width": [{"d_model": d, "ffn": 2 * d} for d in (64, 128)],
+         "layers": [{"layers": n} for n in (2, 3)],
          "finetune": [{"finetune_encoder": False}, {"finetune_encoder": True, "epochs": 6}]}
 
 
@@ -67,7 +73,12 @@ def main() -> None:
             t0 = time.perf_counter()
             res = detect.run(cfg, arts, out, scratch, captions=CaptionsConfig())
             seconds = time.perf_counter() - t0
+            history = json.loads((scratch / "checkpoint.json").read_text())["history"]
+        speeds = [h["steps_per_s"] for h in history if "steps_per_s" in h]
         row = {"config": {**base, **extra}, "seconds": round(seconds, 1),
+               "steps": res["steps"],
+               "steps_per_s": round(sum(speeds) / len(speeds), 2) if speeds else None,
+               "val_losses": [round(v, 3) for v in res["val_losses"]],
                "best_epoch": res["best_epoch"], "threshold": res["score_threshold"],
                **{k: (round(v, 4) if isinstance(v, float) else v)
                   for k, v in res["metrics"].items() if k.startswith("val_")}}

@@ -18,7 +18,6 @@ baseline) and the token-norm report (projector outputs vs. the VLM's input-embed
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sys
@@ -110,12 +109,6 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
     }
 
 
-def job_digest(job: dict) -> str:
-    """Identity of a training job: a checkpoint from any other job is never resumed."""
-    body = {k: v for k, v in job.items() if k != "scratch"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-
-
 def probe_labels(rec: dict, cfg: AlignConfig) -> list[float]:
     """[objects in the field of view, bus/truck present (0/1)] for one frame."""
     objs = fov_objects(rec, cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg)
@@ -191,9 +184,8 @@ def _train(job: dict, ctx) -> None:
     from torch.utils.data import DataLoader
 
     from stages.training import ddp
-    from stages.training.checkpoint import (load_checkpoint, restore_training_state,
-                                            save_checkpoint, training_state)
-    from stages.training.data import chunk_shuffled_order
+    from stages.training.checkpoint import save_checkpoint, training_state
+    from stages.training.job import job_digest, rank_batches, resume, step_plan
     from stages.training.seed import seed_everything
 
     cfg = AlignConfig.model_validate(job["cfg"])
@@ -205,26 +197,12 @@ def _train(job: dict, ctx) -> None:
     params = list(model.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     train_set, val_set = datasets(job, "train"), datasets(job, "val")
-    steps_per_epoch = len(train_set) // cfg.batch_size
-    if steps_per_epoch == 0:
-        raise ValueError(f"align: {len(train_set)} train frames is fewer than one batch "
-                         f"(align.batch_size {cfg.batch_size})")
-    total = steps_per_epoch * cfg.epochs
-    warmup = max(1, round(cfg.warmup_frac * total))
-
-    digest = job_digest(job)
-    meta = {"job": digest, "history": [], "val_loss_initial": None, "resumed_from": [],
+    steps_per_epoch, total, warmup = step_plan(len(train_set), cfg.batch_size, cfg.epochs,
+                                               cfg.warmup_frac, "align")
+    meta = {"job": job_digest(job), "history": [], "val_loss_initial": None, "resumed_from": [],
             "done": False, "steps": total, "config": job["cfg"]}
-    step = 0
-    found = load_checkpoint(scratch)
-    if found and found[1].get("job") == digest:
-        tensors, saved = found
-        restore_training_state(model, opt, tensors)
-        step = saved["step"]
-        meta.update({k: saved[k] for k in ("history", "val_loss_initial", "resumed_from", "done")})
-        meta["resumed_from"].append(step)
-        if ctx.is_main:
-            print(f"align: resuming from step {step} of {total}", file=sys.stderr)
+    step, _ = resume(job, model, opt, meta, ("history", "val_loss_initial", "done"), "align",
+                     total, ctx.is_main)
     if meta["done"]:
         return
 
@@ -237,11 +215,9 @@ def _train(job: dict, ctx) -> None:
 
     start_epoch, skip = divmod(step, steps_per_epoch)
     for epoch in range(start_epoch, cfg.epochs):
-        order = chunk_shuffled_order(train_set, cfg.seed, epoch, SHUFFLE_WINDOW)
-        batches = [order[i * cfg.batch_size:(i + 1) * cfg.batch_size]
-                   for i in range(skip, steps_per_epoch)]
+        mine = rank_batches(train_set, cfg.seed, epoch, SHUFFLE_WINDOW, cfg.batch_size,
+                            steps_per_epoch, skip, ctx.rank, ctx.world)
         skip = 0
-        mine = [b[ctx.rank::ctx.world] for b in batches]
         loader = DataLoader(train_set, batch_sampler=mine, num_workers=cfg.workers)
         if ctx.is_main:  # the epoch's log line is below, with the val loss
             loader = track(loader, f"align epoch {epoch + 1}/{cfg.epochs}", total=len(mine),
@@ -399,23 +375,13 @@ def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
 # ----------------------------------------------------------------------------- the stage
 def run(cfg: AlignConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
         vlm: VlmConfig) -> dict:
-    from stages.training import ddp
-    from stages.training.checkpoint import load_checkpoint, save_align, write_json_atomic
+    from stages.training.checkpoint import save_align
+    from stages.training.job import train_to_final_checkpoint
 
     scratch, out = Path(scratch), Path(out)
     vlm_dir = vlm_model_dir(inputs, vlm)
     job = plan(cfg, inputs, scratch, vlm)
-    job_path = scratch / "job.json"
-    write_json_atomic(job_path, job)
-    if cfg.nproc > 1:
-        ddp.launch(cfg.nproc, "stages.align", [str(job_path)])
-    else:
-        train(job)
-
-    found = load_checkpoint(scratch)
-    if not found or not found[1].get("done") or found[1].get("job") != job_digest(job):
-        raise RuntimeError(f"align: training ended without a final checkpoint in {scratch}")
-    tensors, meta = found
+    tensors, meta = train_to_final_checkpoint(job, train, "stages.align", cfg.nproc, "align")
     model = build_model(job["model"])
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     metrics = {"val_loss_initial": meta["val_loss_initial"],
@@ -435,9 +401,9 @@ def run(cfg: AlignConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
 
 def main(argv: list[str]) -> None:
     """Worker entry point (torchrun, or a plain process): `python -m stages.align JOB.json`."""
-    if len(argv) != 1:
-        raise SystemExit("usage: python -m stages.align JOB.json")
-    train(json.loads(Path(argv[0]).read_text()))
+    from stages.training.job import worker_main
+
+    worker_main(argv, train, "stages.align")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,6 @@ With a frozen encoder its features are computed once per split and kept in memor
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sys
@@ -111,11 +110,6 @@ def plan(cfg: DetectConfig, inputs: Mapping[str, Artifact], scratch: Path,
             "ids": ids, "masked": masked, "targets": targets, "scratch": str(scratch)}
 
 
-def job_digest(job: dict) -> str:
-    body = {k: v for k, v in job.items() if k != "scratch"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-
-
 # ----------------------------------------------------------------------------- model pieces
 def memory_levels(encoder, x, features: str) -> list:
     """The encoder features the head reads, as a list of (B, cells, channels) levels."""
@@ -178,22 +172,29 @@ def cached_memory(encoder, radar, features: str, batch_size: int, label: str) ->
 
 
 class Memory:
-    """Encoder features by frame index: from a frozen cache, or computed (fine-tuning)."""
+    """Encoder features by frame index: from a frozen cache (computed once, on first use), or
+    computed per batch (fine-tuning)."""
 
     def __init__(self, job: dict, split: str, encoder, cache: bool) -> None:
         cfg = DetectConfig.model_validate(job["cfg"])
         self.radar, self.encoder, self.features = radar_set(job, split), encoder, cfg.features
-        self.cache = (cached_memory(encoder, self.radar, cfg.features, max(cfg.batch_size, 64),
-                                    split) if cache else None)
+        self.split, self.batch_size, self.frozen = split, max(cfg.batch_size, 64), cache
+        self._cache: list | None = None
 
     def __len__(self) -> int:
         return len(self.radar)
 
+    def prepare(self) -> None:
+        if self.frozen and self._cache is None:
+            self._cache = cached_memory(self.encoder, self.radar, self.features,
+                                        self.batch_size, self.split)
+
     def __call__(self, idx: list[int]) -> list:
         import torch
 
-        if self.cache is not None:
-            return [level[idx] for level in self.cache]
+        if self.frozen:
+            self.prepare()
+            return [level[idx] for level in self._cache]
         x = torch.stack([self.radar[i] for i in idx])
         return memory_levels(self.encoder, x, self.features)
 
@@ -208,18 +209,20 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
     with torch.no_grad():
         for s in range(0, len(memory), batch_size):
             idx = list(range(s, min(s + batch_size, len(memory))))
-            loss = criterion(head(memory(idx)), [target_tensors(targets[i]) for i in idx])
+            loss = criterion(head(memory(idx)), [targets[i] for i in idx])
             total += float(loss) * len(idx)
     return total / max(1, len(memory))
 
 
 # ----------------------------------------------------------------------------- training
-def train(job: dict) -> None:
+def train(job: dict, memories: Mapping[str, Memory] | None = None) -> None:
+    """Train (or resume) the head of one job; rank 0 checkpoints into `job["scratch"]`.
+    `memories` (train and val `Memory`, one process only) lets `run` share its feature cache."""
     from stages.training import ddp
 
     ctx = ddp.init_from_env()
     try:
-        _train(job, ctx)
+        _train(job, ctx, memories)
     finally:
         ddp.shutdown()
 
@@ -234,23 +237,27 @@ def _trainable(cfg: DetectConfig, encoder, head):
     return nn.Sequential(OrderedDict(head=head))
 
 
-def _train(job: dict, ctx) -> None:
+def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
+    import time
+
     import torch
 
     from stages.nn.detr_head import SetCriterion
     from stages.training import ddp
-    from stages.training.checkpoint import (load_checkpoint, restore_training_state,
-                                            save_checkpoint, training_state)
-    from stages.training.data import chunk_shuffled_order
+    from stages.training.checkpoint import save_checkpoint, training_state
+    from stages.training.job import job_digest, rank_batches, resume, step_plan
     from stages.training.schedule import warmup_then_cosine
     from stages.training.seed import seed_everything
 
     cfg = DetectConfig.model_validate(job["cfg"])
     scratch = Path(job["scratch"])
-    seed_everything(cfg.seed)
-    encoder = load_encoder(job)
-    train_mem = Memory(job, "train", encoder, cache=not cfg.finetune_encoder)
-    val_mem = Memory(job, "val", encoder, cache=not cfg.finetune_encoder)
+    if memories is None:
+        encoder = load_encoder(job)
+        memories = {s: Memory(job, s, encoder, cache=not cfg.finetune_encoder)
+                    for s in ("train", "val")}
+    train_mem, val_mem = memories["train"], memories["val"]
+    encoder = train_mem.encoder
+    seed_everything(cfg.seed)           # after loading the encoder (its build draws numbers)
     head = build_head(job, encoder, tuple(train_mem.radar.frame_shape[1:]))
     model = _trainable(cfg, encoder, head)
     for p in encoder.parameters():
@@ -264,29 +271,13 @@ def _train(job: dict, ctx) -> None:
     params = [p for g in groups for p in g["params"]]
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
     criterion = SetCriterion(len(CLASSES), cfg.w_class, cfg.w_l1, cfg.eos_coef)
-    steps_per_epoch = len(train_mem) // cfg.batch_size
-    if steps_per_epoch == 0:
-        raise ValueError(f"detect: {len(train_mem)} train frames is fewer than one batch "
-                         f"(detect.batch_size {cfg.batch_size})")
-    total = steps_per_epoch * cfg.epochs
-    warmup = max(1, round(cfg.warmup_frac * total))
-
-    digest = job_digest(job)
-    meta = {"job": digest, "history": [], "best": None, "done": False, "steps": total,
+    steps_per_epoch, total, warmup = step_plan(len(train_mem), cfg.batch_size, cfg.epochs,
+                                               cfg.warmup_frac, "detect")
+    meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,
             "resumed_from": []}
-    best_state: dict = {}
-    step = 0
-    found = load_checkpoint(scratch)
-    if found and found[1].get("job") == digest:
-        tensors, saved = found
-        restore_training_state(model, opt, {k: v for k, v in tensors.items()
-                                            if not k.startswith("best.")})
-        best_state = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
-        step = saved["step"]
-        meta.update({k: saved[k] for k in ("history", "best", "done", "resumed_from")})
-        meta["resumed_from"].append(step)
-        if ctx.is_main:
-            print(f"detect: resuming from step {step} of {total}", file=sys.stderr)
+    step, saved = resume(job, model, opt, meta, ("history", "best", "done"), "detect", total,
+                         ctx.is_main)
+    best_state = {k[5:]: v for k, v in saved.items() if k.startswith("best.")}
     if meta["done"]:
         return
 
@@ -296,27 +287,28 @@ def _train(job: dict, ctx) -> None:
             tensors.update({f"best.{k}": v for k, v in best_state.items()})
             save_checkpoint(scratch, step, tensors, meta)
 
-    targets = job["targets"]
+    targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
     start_epoch, skip = divmod(step, steps_per_epoch)
     for epoch in range(start_epoch, cfg.epochs):
-        order = chunk_shuffled_order(train_mem.radar, cfg.seed, epoch, SHUFFLE_WINDOW)
-        batches = [order[i * cfg.batch_size:(i + 1) * cfg.batch_size]
-                   for i in range(skip, steps_per_epoch)]
+        mine = rank_batches(train_mem.radar, cfg.seed, epoch, SHUFFLE_WINDOW, cfg.batch_size,
+                            steps_per_epoch, skip, ctx.rank, ctx.world)
         skip = 0
-        mine = [b[ctx.rank::ctx.world] for b in batches]
         if ctx.is_main and cfg.finetune_encoder:
             mine_iter = track(mine, f"detect epoch {epoch + 1}/{cfg.epochs}", total=len(mine))
         else:
             mine_iter = mine
+        train_mem.prepare()                 # the feature cache, outside the timing
         model.train()
         if not cfg.finetune_encoder:
             encoder.eval()
-        losses = []
+        losses, t0 = [], time.perf_counter()
         for idx in mine_iter:
             for g in opt.param_groups:
                 g["lr"] = g["base_lr"] * warmup_then_cosine(step, total, warmup)
-            loss = criterion(head(train_mem(idx)), [target_tensors(targets["train"][i])
-                                                    for i in idx])
+            tgt = [targets["train"][i] for i in idx]
+            # DETR's normalisation: the loss denominators of the whole global batch
+            norm = ddp.mean_over_ranks(criterion.normalisers(tgt, cfg.n_queries), ctx)
+            loss = criterion(head(train_mem(idx)), tgt, norm)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             ddp.average_gradients(params, ctx)
@@ -326,13 +318,16 @@ def _train(job: dict, ctx) -> None:
             losses.append(loss.item())
             if step % cfg.checkpoint_every == 0 and step % steps_per_epoch:
                 checkpoint()
+        seconds = time.perf_counter() - t0
         last = epoch + 1 == cfg.epochs
         if ctx.is_main and ((epoch + 1) % cfg.eval_every == 0 or last):
             val = set_loss(criterion, head, val_mem, targets["val"], cfg.batch_size)
             meta["history"].append({"epoch": epoch + 1, "step": step, "val_loss": val,
-                                    "train_loss": sum(losses) / max(1, len(losses))})
+                                    "train_loss": sum(losses) / max(1, len(losses)),
+                                    "steps_per_s": len(losses) / max(seconds, 1e-9)})
             print(f"detect: epoch {epoch + 1}/{cfg.epochs} train "
-                  f"{meta['history'][-1]['train_loss']:.4f} val {val:.4f}", file=sys.stderr)
+                  f"{meta['history'][-1]['train_loss']:.4f} val {val:.4f} "
+                  f"({len(losses) / max(seconds, 1e-9):.1f} steps/s)", file=sys.stderr)
             if meta["best"] is None or val < meta["best"]["val_loss"]:
                 meta["best"] = {"epoch": epoch + 1, "val_loss": val}
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -376,28 +371,34 @@ def caption_text(dets: list[dict], threshold: float, captions: CaptionsConfig) -
     return render.json_caption(count, objs, with_count=captions.json_count)
 
 
-def caption_scores(frames: list[dict], dets: list[list[dict]], threshold: float,
-                   captions: CaptionsConfig) -> dict:
-    """Caption metrics (F1, range and azimuth MAE on matched objects, ...) of the head's
-    captions at `threshold` against the GT captions of the same frames."""
-    from stages.captioning import metrics, parse, render
+def _gt_objects(frames: list[dict], captions: CaptionsConfig) -> list:
+    from stages.captioning import parse, render
 
-    def objs(text):
-        return parse.parse(text, "json", captions.top_k).objects
-
-    gt = [objs(render.json_caption(*render.select(
+    return [parse.parse(render.json_caption(*render.select(
         f["objects"], top_k=captions.top_k, max_range_m=captions.max_range_m,
-        max_abs_azimuth_deg=captions.max_abs_azimuth_deg), with_count=captions.json_count))
-        for f in frames]
-    pred = [objs(caption_text(d, threshold, captions)) for d in dets]
+        max_abs_azimuth_deg=captions.max_abs_azimuth_deg), with_count=captions.json_count),
+        "json", captions.top_k).objects for f in frames]
+
+
+def caption_scores(frames: list[dict], dets: list[list[dict]], threshold: float,
+                   captions: CaptionsConfig, gt: list | None = None) -> dict:
+    """Caption metrics (F1, range and azimuth MAE on matched objects, ...) of the head's
+    captions at `threshold` against the GT captions of the same frames (`gt`: their parsed
+    objects, when already known)."""
+    from stages.captioning import metrics, parse
+
+    gt = _gt_objects(frames, captions) if gt is None else gt
+    pred = [parse.parse(caption_text(d, threshold, captions), "json", captions.top_k).objects
+            for d in dets]
     return metrics.summarise(metrics.frame_stats(gt, pred))
 
 
 def choose_threshold(frames, dets, captions: CaptionsConfig) -> tuple[float, dict]:
     """The confidence threshold with the best val caption F1 (ties: the lower one)."""
+    gt = _gt_objects(frames, captions)
     best = None
     for t in THRESHOLDS:
-        m = caption_scores(frames, dets, t, captions)
+        m = caption_scores(frames, dets, t, captions, gt)
         if best is None or (m["f1"] or 0) > (best[1]["f1"] or 0) + 1e-12:
             best = (t, m)
     return best
@@ -408,37 +409,25 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
         captions: CaptionsConfig) -> dict:
     from stages.common.jsonl import write_jsonl
     from stages.detection.metrics import evaluate
-    from stages.training import ddp
-    from stages.training.checkpoint import load_checkpoint, save_tensors_atomic, \
-        write_json_atomic
+    from stages.training.checkpoint import save_tensors_atomic, write_json_atomic
+    from stages.training.job import train_to_final_checkpoint
 
     scratch, out = Path(scratch), Path(out)
     job = plan(cfg, inputs, scratch, captions)
-    job_path = scratch / "job.json"
-    write_json_atomic(job_path, job)
-    if cfg.nproc > 1:
-        ddp.launch(cfg.nproc, "stages.detect", [str(job_path)])
-    else:
-        train(job)
-    found = load_checkpoint(scratch)
-    if not found or not found[1].get("done") or found[1].get("job") != job_digest(job):
-        raise RuntimeError(f"detect: training ended without a final checkpoint in {scratch}")
-    tensors, meta = found
-
     encoder = load_encoder(job)
-    head = None
-    results: dict[str, list] = {}
+    # One process: training and prediction share one feature cache per split.
+    memories = {s: Memory(job, s, encoder, cache=not cfg.finetune_encoder) for s in SPLITS
+                if job["ids"][s]}
+    tensors, meta = train_to_final_checkpoint(
+        job, lambda j: train(j, memories if cfg.nproc == 1 else None), "stages.detect",
+        cfg.nproc, "detect")
+
+    head = build_head(job, encoder, tuple(memories["val"].radar.frame_shape[1:]))
+    model = _trainable(cfg, encoder, head)
+    model.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("best.")})
+    results = {split: predict(head, memories[split], 64) for split in ("val", "test")
+               if split in memories}
     frames = {r["frame_id"]: r for r in read_frames(inputs["ingest"])}
-    for split in ("val", "test"):
-        if not job["ids"][split]:
-            continue
-        mem = Memory(job, split, encoder, cache=False)
-        if head is None:
-            head = build_head(job, encoder, tuple(mem.radar.frame_shape[1:]))
-            model = _trainable(cfg, encoder, head)
-            model.load_state_dict({k[5:]: v for k, v in tensors.items()
-                                   if k.startswith("best.")})
-        results[split] = predict(head, mem, 64)
 
     val_frames = [frames[f] for f in job["ids"]["val"]]
     if cfg.score_threshold is None:
@@ -462,7 +451,6 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
             box_rows.append({"frame_id": fid, "split": split, "boxes": []})
     write_jsonl(out / "predictions.jsonl", rows)
     write_jsonl(out / "boxes.jsonl", box_rows)
-    model = _trainable(cfg, encoder, head)
     save_tensors_atomic(out / "head.safetensors", dict(model.state_dict()))
     align_metrics = inputs["align"].outputs.get("metrics", {})
     metrics = {"val_loss_best": meta["best"]["val_loss"],
@@ -478,7 +466,10 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
         "detect": job["cfg"], "classes": list(CLASSES), "scales": SCALES,
         "align_key": job["align_key"], "n_memory_cells": cells,
         "encoder_in_model": cfg.finetune_encoder, "score_threshold": threshold,
-        "history": meta["history"], "best": meta["best"], "metrics": metrics})
+        # the speed stays in scratch/checkpoint.json (artifact bytes depend on inputs only)
+        "history": [{k: v for k, v in h.items() if k != "steps_per_s"}
+                    for h in meta["history"]],
+        "best": meta["best"], "metrics": metrics})
     return {"format": "json", "features": cfg.features, "n_memory_cells": cells,
             "score_threshold": threshold, "best_epoch": meta["best"]["epoch"],
             "steps": meta["step"],
@@ -488,9 +479,9 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
 
 def main(argv: list[str]) -> None:
     """Worker entry point (torchrun, or a plain process): `python -m stages.detect JOB.json`."""
-    if len(argv) != 1:
-        raise SystemExit("usage: python -m stages.detect JOB.json")
-    train(json.loads(Path(argv[0]).read_text()))
+    from stages.training.job import worker_main
+
+    worker_main(argv, train, "stages.detect")
 
 
 if __name__ == "__main__":

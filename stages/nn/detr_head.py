@@ -9,7 +9,8 @@ read-out gives class logits (the K-RADAR classes + "no object") and 8 box number
     range/R, azimuth/A, x/R, y/R, l/S, w/S, sin(heading), cos(heading)
 
 (R, A, S = `scales`). `SetCriterion` is DETR's loss: a Hungarian matching per frame
-(scipy's linear_sum_assignment on class probability + L1 cost), then cross-entropy over all
+(scipy's linear_sum_assignment on class probability + L1 cost, the cost matrices of all
+frames and layers built in one batched computation), then cross-entropy over all
 queries (unmatched ones → "no object", down-weighted by `eos_coef`) and L1 over the matched
 boxes, summed over the decoder layers (auxiliary losses).
 """
@@ -64,23 +65,51 @@ class DetrHead(nn.Module):
         return outs
 
 
-def hungarian(logits: Tensor, boxes: Tensor, tgt_cls: Tensor, tgt_box: Tensor,
-              w_class: float, w_l1: float) -> tuple[Tensor, Tensor]:
-    """(query indices, target indices) of the minimum-cost assignment for one frame."""
+def match(logits: Tensor, boxes: Tensor, targets: list[tuple[Tensor, Tensor]],
+          w_class: float, w_l1: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The minimum-cost assignment of queries to targets in every frame of every layer.
+
+    logits (L, B, Q, K+1) and boxes (L, B, Q, 8) stack L decoder layers; `targets` holds B
+    frames. Cost: `w_l1`·L1(box) − `w_class`·p(class), built for all layers and frames in one
+    batched computation (DETR's matcher); scipy's `linear_sum_assignment` then solves each
+    (layer, frame) block. Returns flat index tensors (layer, frame, query, target), `target`
+    indexing the frames' targets concatenated in order."""
+    import numpy as np
     from scipy.optimize import linear_sum_assignment
 
-    if len(tgt_cls) == 0:
+    n_layers, b, q, _ = logits.shape
+    sizes = [len(c) for c, _ in targets]
+    if sum(sizes) == 0:
         empty = torch.zeros(0, dtype=torch.long)
-        return empty, empty
+        return empty, empty, empty, empty
+    tgt_cls = torch.cat([c for c, _ in targets])
+    tgt_box = torch.cat([x for _, x in targets]).to(boxes.dtype)
     with torch.no_grad():
-        prob = logits.softmax(-1)[:, tgt_cls]                      # (Q, T)
-        cost = w_l1 * torch.cdist(boxes, tgt_box, p=1) - w_class * prob
-        rows, cols = linear_sum_assignment(cost.double().numpy())
-    return torch.as_tensor(rows, dtype=torch.long), torch.as_tensor(cols, dtype=torch.long)
+        prob = logits.detach().float().softmax(-1)[..., tgt_cls]            # (L, B, Q, T)
+        l1 = torch.cdist(boxes.detach().float().reshape(n_layers, b * q, -1),
+                         tgt_box.float().expand(n_layers, -1, -1), p=1)
+        cost = (w_l1 * l1.reshape(n_layers, b, q, -1) - w_class * prob).double().numpy()
+    ends = np.cumsum(sizes)
+    parts = []
+    for layer in range(n_layers):
+        for i, (end, size) in enumerate(zip(ends, sizes)):
+            if size:
+                rows, cols = linear_sum_assignment(cost[layer, i, :, end - size:end])
+                parts.append(np.stack([np.full_like(rows, layer), np.full_like(rows, i), rows,
+                                       cols + end - size]))
+    idx = torch.from_numpy(np.concatenate(parts, axis=1).astype(np.int64))
+    return idx[0], idx[1], idx[2], idx[3]
 
 
 class SetCriterion(nn.Module):
-    """DETR's set loss. Targets: a list (one per frame) of (classes (T,), boxes (T, 8))."""
+    """DETR's set loss, summed over the decoder layers (auxiliary losses).
+
+    Targets: a list (one per frame) of (classes (T,), boxes (T, 8)). Per layer: the class
+    cross-entropy over all queries (unmatched ones → "no object", weighted `eos_coef`) as a
+    weighted mean, plus `w_l1` × the L1 of the matched boxes per target box. Both denominators
+    depend on the targets only (`normalisers`); under data parallelism the caller passes their
+    mean over ranks (DETR all-reduces its box count), so that the gradients averaged over N
+    ranks are the gradients of the one-process loss on the whole global batch."""
 
     def __init__(self, n_classes: int, w_class: float = 1.0, w_l1: float = 5.0,
                  eos_coef: float = 0.1) -> None:
@@ -90,26 +119,34 @@ class SetCriterion(nn.Module):
         weight[-1] = eos_coef
         self.register_buffer("class_weight", weight)
 
-    def layer_loss(self, logits: Tensor, boxes: Tensor,
-                   targets: list[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
-        b, q, _ = logits.shape
-        tgt_cls = torch.full((b, q), self.n_classes, dtype=torch.long)
-        pred, true = [], []
-        for i, (cls, box) in enumerate(targets):
-            rows, cols = hungarian(logits[i], boxes[i], cls, box, self.w_class, self.w_l1)
-            tgt_cls[i, rows] = cls[cols]
-            pred.append(boxes[i, rows])
-            true.append(box[cols])
-        ce = F.cross_entropy(logits.reshape(b * q, -1), tgt_cls.reshape(-1),
-                             weight=self.class_weight)
-        n_boxes = max(1, sum(len(c) for c, _ in targets))
-        l1 = (torch.cat(pred) - torch.cat(true)).abs().sum() / n_boxes
-        return ce, l1
+    def normalisers(self, targets: list[tuple[Tensor, Tensor]], n_queries: int) -> Tensor:
+        """[total class weight of one layer's queries, number of target boxes] of a batch:
+        in each frame min(Q, T) queries are matched (class weight 1), the rest are "no
+        object" (weight `eos_coef`), whatever the predictions."""
+        eos = float(self.class_weight[-1])
+        matched = sum(min(n_queries, len(cls)) for cls, _ in targets)
+        weight = matched + eos * (n_queries * len(targets) - matched)
+        return torch.tensor([weight, float(sum(len(cls) for cls, _ in targets))],
+                            dtype=torch.float64)
 
     def forward(self, outputs: list[tuple[Tensor, Tensor]],
-                targets: list[tuple[Tensor, Tensor]]) -> Tensor:
-        total = torch.zeros(())
-        for logits, boxes in outputs:
-            ce, l1 = self.layer_loss(logits, boxes, targets)
-            total = total + self.w_class * ce + self.w_l1 * l1
-        return total
+                targets: list[tuple[Tensor, Tensor]], norm: Tensor | None = None) -> Tensor:
+        logits = torch.stack([lg for lg, _ in outputs]).float()   # (L, B, Q, K+1)
+        boxes = torch.stack([bx for _, bx in outputs]).float()    # (L, B, Q, 8)
+        n_layers, b, q, k1 = logits.shape
+        if norm is None:
+            norm = self.normalisers(targets, q)
+        ce_den, box_den = float(norm[0]), max(1.0, float(norm[1]))
+        layer, frame, query, target = match(logits, boxes, targets, self.w_class, self.w_l1)
+        tgt_cls = torch.full((n_layers, b, q), self.n_classes, dtype=torch.long)
+        l1 = torch.zeros(())
+        if len(target):
+            all_cls = torch.cat([c for c, _ in targets])
+            all_box = torch.cat([x for _, x in targets]).float()
+            tgt_cls[layer, frame, query] = all_cls[target]
+            l1 = (boxes[layer, frame, query] - all_box[target]).abs().sum() / box_den
+        # Σ_layers of each layer's weighted-mean cross-entropy (every layer has the same
+        # class-weight total, ce_den)
+        ce = F.cross_entropy(logits.reshape(-1, k1), tgt_cls.reshape(-1),
+                             weight=self.class_weight, reduction="sum") / ce_den
+        return self.w_class * ce + self.w_l1 * l1

@@ -64,6 +64,15 @@ def average_gradients(params: list[nn.Parameter], ctx: DistContext) -> None:
         offset += g.numel()
 
 
+def mean_over_ranks(values: torch.Tensor, ctx: DistContext) -> torch.Tensor:
+    """The mean of `values` (no gradient) over ranks; `values` itself in one process."""
+    if ctx.world == 1:
+        return values
+    out = values.detach().clone()
+    dist.all_reduce(out)
+    return out / ctx.world
+
+
 class GlooSyncBatchNorm(nn.BatchNorm2d):
     """BatchNorm2d whose training statistics are over the global batch of all ranks.
 

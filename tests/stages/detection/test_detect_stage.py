@@ -72,12 +72,12 @@ def test_killed_training_resumes_exactly(detect_small, tmp_path, monkeypatch):
 
     real, calls = detr_head.SetCriterion.forward, {"n": 0}
 
-    def dying(self, outputs, targets):
+    def dying(self, outputs, targets, *rest):
         if torch.is_grad_enabled():
             calls["n"] += 1
             if calls["n"] == 6:
                 raise KeyboardInterrupt("killed")
-        return real(self, outputs, targets)
+        return real(self, outputs, targets, *rest)
 
     monkeypatch.setattr(detr_head.SetCriterion, "forward", dying)
     with pytest.raises(KeyboardInterrupt):
@@ -112,9 +112,9 @@ def test_two_processes_follow_one(detect_small, tmp_path):
     cfg2 = DetectConfig(epochs=2, nproc=2, **SMALL)
     o1 = detect.run(cfg1, detect_small, *_dirs(tmp_path, "one"), captions=CaptionsConfig())
     o2 = detect.run(cfg2, detect_small, *_dirs(tmp_path, "two"), captions=CaptionsConfig())
-    # Each rank normalises its L1 term by its own box count, so the trajectories agree
-    # closely, not bit for bit.
-    assert o2["val_losses"] == pytest.approx(o1["val_losses"], rel=0.05)
+    # The loss denominators are those of the global batch (all-reduced, as DETR's box count),
+    # so N ranks follow the one-process trajectory up to float summation order.
+    assert o2["val_losses"] == pytest.approx(o1["val_losses"], rel=1e-4)
 
 
 def test_full_kradar_geometry_trains_with_the_same_code(tmp_path):

@@ -97,7 +97,7 @@ align:
   fov_max_abs_azimuth_deg: 53.0
 
 detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
-  enabled: false          # true: train it and score it beside the captions (decision 0190)
+  enabled: false          # true: train it and score it beside the captions (decisions 0190, 0192)
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
@@ -107,7 +107,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   heads: 4
   ffn: 256
   dropout: 0.0
-  epochs: 40
+  epochs: 8               # 8 x 75 steps: the stage's 2-minute budget (decision 0192)
   batch_size: 32
   lr: 0.0005
   weight_decay: 0.0001

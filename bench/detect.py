@@ -6,8 +6,13 @@ seconds, val loss, val caption F1, range and azimuth MAE on matched objects, val
 val split decides; the test split is never looked at here.
 
 Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--grid NAME]
+       python bench/detect.py --synthetic [--stride 8]   # timing only, no store needed
   --grid features   map / tokens / pyramid at the demo defaults
   --grid epochs     4 / 8 / 16 epochs      (also: lr, width, layers, finetune)
+
+--synthetic builds hand-made frames at the demo's sizes (2,400 train, 1,200 val, 1,200 test
+frames of 5 x 64 x 27; tests/stages/detection/detect_fixture.py) over a fresh encoder of the given
+output stride: its quality figures mean nothing, its wall time is the stage's at demo scale.
 
 Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
 seconds of the whole stage (features, training, prediction, threshold choice, val AP).
@@ -48,6 +53,27 @@ def artifacts(store_dir: Path, align_dir: Path | None = None) -> dict:
     return out
 
 
+def synthetic(root: Path, stride: int) -> dict:
+    """Demo-sized hand-made ingest / project / align artifacts (timing only)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "stages" / "detection"))
+    import detect_fixture as fx
+
+    from stages.nn.align_head import AlignHead
+    from stages.nn.projector import Projector
+    from stages.nn.radar_encoder import RadarEncoder
+    from stages.training.checkpoint import save_align
+
+    fx.SEQS = {"1": ("train", "normal"), "2": ("train", "rain"), "3": ("val", "normal"),
+               "4": ("test", "fog")}
+    arts = fx.build_detect_fixture(root, frames_per_seq=1200, shape=(5, 64, 27),
+                                   range_bin_m=1.25, chunk=8)
+    conf = json.loads((root / "align" / "config.json").read_text())
+    conf["encoder"]["output_stride"] = stride
+    save_align(root / "align", RadarEncoder(5, grid=(2, 2), output_stride=stride),
+               Projector(512, 16, "layernorm"), AlignHead(16, 8), conf)
+    return arts
+
+
 def main() -> None:
     import yaml
 
@@ -56,13 +82,21 @@ def main() -> None:
     from stages import detect
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--store", type=Path, required=True)
+    ap.add_argument("--store", type=Path, default=None)
+    ap.add_argument("--synthetic", action="store_true", help="demo-sized hand-made frames")
+    ap.add_argument("--stride", type=int, default=8, help="encoder output stride (--synthetic)")
     ap.add_argument("-s", action="append", default=[], help="detect.KEY=VALUE for every run")
     ap.add_argument("--grid", choices=sorted(GRIDS), default=None)
     ap.add_argument("--align", type=Path, default=None, help="an align output dir instead")
     args = ap.parse_args()
     base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
-    arts = artifacts(args.store, args.align)
+    if args.synthetic:
+        data = tempfile.TemporaryDirectory()
+        arts = synthetic(Path(data.name), args.stride)
+    elif args.store is None:
+        ap.error("--store DIR (a store after `pipeline run --until align`) or --synthetic")
+    else:
+        arts = artifacts(args.store, args.align)
     rows = []
     for extra in GRIDS[args.grid] if args.grid else [{}]:
         cfg = DetectConfig(**{**base, **extra})
@@ -75,7 +109,8 @@ def main() -> None:
             seconds = time.perf_counter() - t0
             history = json.loads((scratch / "checkpoint.json").read_text())["history"]
         speeds = [h["steps_per_s"] for h in history if "steps_per_s" in h]
-        row = {"config": {**base, **extra}, "seconds": round(seconds, 1),
+        row = {"config": {**base, **extra}, "synthetic": args.synthetic,
+               "seconds": round(seconds, 1),
                "steps": res["steps"],
                "steps_per_s": round(sum(speeds) / len(speeds), 2) if speeds else None,
                "val_losses": [round(v, 3) for v in res["val_losses"]],

@@ -1,4 +1,4 @@
-"""The paper's claims C1–C7, each decided by confidence intervals: `pipeline table` writes
+"""The paper's claims C1–C7 (and C8, its conclusion's remedy, issue 13), each decided by confidence intervals: `pipeline table` writes
 claims.md and claims.json beside Table I.
 
 A claim is a list of *parts* (a figure against a threshold, or a paired difference between two
@@ -21,6 +21,9 @@ HELD_OUT = ("fog", "lightsnow")
 RADAR_FLOOR = 0.44      # C1: the paper's radar F1 in its worst condition
 CAMERA_HALLUC = 0.9     # C1: the paper's camera hallucination in fog / light snow
 NEAR_ZERO = 0.05        # C6: |F1 drop| within this margin counts as "≈ 0"
+# The detection head (issue 13) is scored inside the score artifact of the captioner that shares
+# its Stage-1 encoder: (head column, the variant whose score holds it, encoder label).
+HEAD_COLUMNS = (("5ch-head", "5ch-json", "5ch"), ("66ch-head", "66ch-prose", "66ch"))
 
 
 @dataclass
@@ -239,7 +242,37 @@ def c7(ev: Evidence) -> Claim:
     return c
 
 
-CLAIMS: tuple[Callable[[Evidence], Claim], ...] = (c1, c2, c3, c4, c5, c6, c7)
+def c8(ev: Evidence) -> Claim:
+    c = Claim("C8", "A detection head over the same aligned encoder bypasses the captions' "
+              "tokenisation: higher F1, lower range and azimuth MAE than the VLM",
+              "§Limitations/§Conclusion (not measured in the paper): text range MAE "
+              "10.9–16.6 m, azimuth 7–8°; 'a regression head or detection decoder over the "
+              "same aligned embeddings would bypass these tokenization artifacts'")
+    for head_name, source, _ in HEAD_COLUMNS:
+        head = (ev.scores.get(source) or {}).get("head")
+        if not head:
+            continue
+        mae = head.get("vs_model_mae") or {}
+        for key, test, above in (
+                ("vs_model", f"F1 {head_name} − {source} > 0", True),
+                ("vs_prior", f"F1 {head_name} − prior > 0", True),
+                ("range_mae", f"range MAE {head_name} − {source} < 0", False),
+                ("azimuth_mae", f"azimuth MAE {head_name} − {source} < 0", False)):
+            d = head.get(key) if key.startswith("vs_") else mae.get(key)
+            if not d or d.get("diff") is None:
+                note = ("prose captions state sectors, not degrees" if key == "azimuth_mae"
+                        and d is not None else "not computed (score.bootstrap 0?)")
+                c.parts.append(Part(test, None, None, INCONCLUSIVE, note))
+                continue
+            c.parts.append(Part(test, d["diff"], d.get("ci"), side(d.get("ci"), 0.0, above)))
+    if not c.parts:
+        c.parts.append(Part("a detection head is needed", None, None, INCONCLUSIVE,
+                            f"no score of {', '.join(s for _, s, _ in HEAD_COLUMNS)} has a "
+                            "head section (detect.enabled: true)"))
+    return c
+
+
+CLAIMS: tuple[Callable[[Evidence], Claim], ...] = (c1, c2, c3, c4, c5, c6, c7, c8)
 
 
 def evaluate(ev: Evidence) -> list[Claim]:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .claims import HEAD_COLUMNS
 from .errors import ConfigError, PipelineError
 
 
@@ -54,9 +55,6 @@ PAPER_VARIANTS: tuple[Variant, ...] = (
             "5ch JSON, avg pool, radar encoder trained from scratch in Stage 2 (no Stage 1)"),
 )
 
-# The detection head (issue 13) is scored inside the score artifact of the captioner that shares
-# its Stage-1 encoder: (head column, the variant whose score holds it, encoder label).
-HEAD_COLUMNS = (("5ch-head", "5ch-json", "5ch"), ("66ch-head", "66ch-prose", "66ch"))
 
 # (label, scores.json key, digits, higher is better) in the order of the paper's Table I.
 ROWS = (("Class F1", "f1", 3, True), ("Precision", "precision", 3, True),

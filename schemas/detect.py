@@ -14,8 +14,8 @@ Weight = Annotated[float, Field(gt=0, le=1000)]     # loss weights
 
 
 class DetectConfig(Section):
-    # Off in the demo by default: 40 epochs cost ~0.3 s a step x 3,000 steps on 2 cores (too
-    # slow for the Quickstart, decision 0190); `pipeline table` enables it for its head columns.
+    # Off in the demo by default until measured on val against the VLM (decisions 0190, 0192);
+    # the test profile and `pipeline table`'s head columns enable it.
     enabled: bool = False
     # Memory the head attends to: map = layer4 cells before pooling; tokens = the pooled radar
     # tokens the VLM sees (before the projector); pyramid = layer2 + layer3 + layer4 cells.
@@ -29,7 +29,7 @@ class DetectConfig(Section):
     heads: Small = 4
     ffn: Width = 256
     dropout: float = Field(0.0, ge=0, lt=1)
-    epochs: Epochs = 40
+    epochs: Epochs = 8                   # 600 demo steps: the 2-minute budget (decision 0192)
     batch_size: BatchSize = 32           # global batch (split over nproc ranks)
     lr: LearningRate = 5e-4
     weight_decay: Decay = 1e-4

@@ -27,7 +27,9 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from collections.abc import Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -215,6 +217,21 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
 
 
 # ----------------------------------------------------------------------------- training
+@contextmanager
+def one_thread():
+    """The decoder's products are small (24 queries × 128 channels): on the shared 2-core
+    machine two intra-op threads made a demo step 7× slower than one (1,276 vs 177 ms at load 6,
+    decision 0192), so the head trains on one thread (torchrun workers already do)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def train(job: dict, memories: Mapping[str, Memory] | None = None) -> None:
     """Train (or resume) the head of one job; rank 0 checkpoints into `job["scratch"]`.
     `memories` (train and val `Memory`, one process only) lets `run` share its feature cache."""
@@ -238,8 +255,6 @@ def _trainable(cfg: DetectConfig, encoder, head):
 
 
 def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
-    import time
-
     import torch
 
     from stages.nn.detr_head import SetCriterion
@@ -413,14 +428,21 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
     from stages.training.job import train_to_final_checkpoint
 
     scratch, out = Path(scratch), Path(out)
+    t0 = time.perf_counter()
     job = plan(cfg, inputs, scratch, captions)
     encoder = load_encoder(job)
     # One process: training and prediction share one feature cache per split.
     memories = {s: Memory(job, s, encoder, cache=not cfg.finetune_encoder) for s in SPLITS
                 if job["ids"][s]}
-    tensors, meta = train_to_final_checkpoint(
-        job, lambda j: train(j, memories if cfg.nproc == 1 else None), "stages.detect",
-        cfg.nproc, "detect")
+    if cfg.nproc == 1:
+        for mem in memories.values():
+            mem.prepare()
+    t1 = time.perf_counter()
+    with one_thread():
+        tensors, meta = train_to_final_checkpoint(
+            job, lambda j: train(j, memories if cfg.nproc == 1 else None), "stages.detect",
+            cfg.nproc, "detect")
+    t2 = time.perf_counter()
 
     head = build_head(job, encoder, tuple(memories["val"].radar.frame_shape[1:]))
     model = _trainable(cfg, encoder, head)
@@ -451,6 +473,10 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
             box_rows.append({"frame_id": fid, "split": split, "boxes": []})
     write_jsonl(out / "predictions.jsonl", rows)
     write_jsonl(out / "boxes.jsonl", box_rows)
+    t3 = time.perf_counter()
+    print(f"detect: {t3 - t0:.1f} s: plan + features {t1 - t0:.1f} s, training {t2 - t1:.1f} s "
+          f"({meta['step']} steps), prediction + threshold + val AP {t3 - t2:.1f} s",
+          file=sys.stderr)
     save_tensors_atomic(out / "head.safetensors", dict(model.state_dict()))
     align_metrics = inputs["align"].outputs.get("metrics", {})
     metrics = {"val_loss_best": meta["best"]["val_loss"],

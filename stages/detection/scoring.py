@@ -98,6 +98,10 @@ def score_head(detect_dir: Path, probes: Mapping[str, object], captions: list[di
         if model_texts is not None:
             out["vs_model"] = metrics.paired_difference(head_stats, model_stats, weather, seq,
                                                         n_boot, seed, level)
+            # the tokenisation question: range / azimuth error, head − captioner
+            out["vs_model_mae"] = {m: metrics.paired_difference(
+                head_stats, model_stats, weather, seq, n_boot, seed, level, metric=m)
+                for m in ("range_mae", "azimuth_mae")}
     out["bev_ap"] = det_metrics.evaluate(
         [objects[f["frame_id"]] for f in frames], [boxes[f["frame_id"]] for f in frames],
         weather, seq, n_boot=min(n_boot, 500), seed=seed, level=level)
@@ -117,12 +121,16 @@ def report_section(head: dict) -> str:
              f"range MAE {_f(o['range_mae'], 2)} m and azimuth MAE {_f(o['azimuth_mae'], 2)}° "
              f"on matched objects, hallucination {_f(o['hallucination'])}; count RMSE "
              f"{_f(head['counting']['count_rmse'], 2)}.", ""]
-    for key, name in (("vs_model", "the captioner"), ("vs_prior", "the prior")):
-        d = head.get(key)
-        if d:
-            lines.append(f"* F1 head − {name}: {_f(d['diff'])} "
+    diffs = [("F1", "the captioner", head.get("vs_model")),
+             ("F1", "the prior", head.get("vs_prior")),
+             *((label, "the captioner", (head.get("vs_model_mae") or {}).get(m))
+               for label, m in (("range MAE (m)", "range_mae"),
+                                ("azimuth MAE (°)", "azimuth_mae")))]
+    for label, name, d in diffs:
+        if d and d.get("diff") is not None:
+            lines.append(f"* {label} head − {name}: {_f(d['diff'])} "
                          f"(paired {int(d['level'] * 100)} % CI {_f(d['ci'][0])} to "
-                         f"{_f(d['ci'][1])}; P(head better) {_f(d['p_better'], 2)})")
+                         f"{_f(d['ci'][1])}; P(head higher) {_f(d['p_better'], 2)})")
     ap = head["bev_ap"]
     names = [k for k in ap["overall"]]
     lines += ["", f"BEV AP (R{ap['recall_points']}, rotated boxes) over {ap['region']['name']}; "

@@ -93,3 +93,24 @@ def test_c1_needs_every_part_and_missing_variants_are_inconclusive(tmp_path):
     assert claims.c1(weak).verdict == claims.CONTRADICTED
     assert claims.c7(ev).verdict == claims.INCONCLUSIVE              # no noalign variant
     assert claims.c7(ev).parts[0].note == "not computed"
+
+
+def test_c8_reads_the_heads_paired_differences():
+    def d(diff, lo, hi):
+        return {"diff": diff, "ci": [lo, hi], "level": 0.95, "p_better": 0.5}
+
+    head = {"vs_model": d(0.2, 0.1, 0.3), "vs_prior": d(0.3, 0.2, 0.4),
+            "vs_model_mae": {"range_mae": d(-8.0, -9.0, -7.0),
+                             "azimuth_mae": d(0.5, -0.5, 1.5)}}
+    c = claims.c8(claims.Evidence(scores={"5ch-json": {"head": head}}))
+    verdicts = {p.test: p.verdict for p in c.parts}
+    assert verdicts == {"F1 5ch-head − 5ch-json > 0": claims.REPRODUCED,
+                        "F1 5ch-head − prior > 0": claims.REPRODUCED,
+                        "range MAE 5ch-head − 5ch-json < 0": claims.REPRODUCED,
+                        "azimuth MAE 5ch-head − 5ch-json < 0": claims.INCONCLUSIVE}
+    assert c.verdict == claims.INCONCLUSIVE
+    head["vs_model"] = d(-0.2, -0.3, -0.1)                 # the VLM reads more: contradicted
+    assert claims.c8(claims.Evidence(scores={"5ch-json": {"head": head}})).verdict == \
+        claims.CONTRADICTED
+    none = claims.c8(claims.Evidence(scores={"5ch-json": {}}))
+    assert none.verdict == claims.INCONCLUSIVE and "detect.enabled" in none.parts[0].note

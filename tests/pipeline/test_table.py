@@ -170,7 +170,7 @@ def test_table_markdown_json_and_chart(req, tmp_path):
     assert [p.name for p in written] == ["table1.md", "table1.json", "table1_weather.png",
                                          "claims.md", "claims.json"]
     claims = json.loads((out / "claims.json").read_text())
-    assert [c["id"] for c in claims["claims"]] == [f"C{i}" for i in range(1, 8)]
+    assert [c["id"] for c in claims["claims"]] == [f"C{i}" for i in range(1, 9)]
     # the fixture's variants have none of the paper's names: every claim says what it lacks
     assert {c["verdict"] for c in claims["claims"]} == {"inconclusive"}
     assert "not computed" in (out / "claims.md").read_text()

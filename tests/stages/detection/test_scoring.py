@@ -43,6 +43,8 @@ def test_head_scores_beside_the_captioner(tmp_path):
     assert head["overall"]["f1"] == pytest.approx(1.0)
     assert head["overall"]["range_mae"] == pytest.approx(0.0, abs=0.5)   # half-up rounding
     assert head["vs_model"]["diff"] > 0 and head["vs_model"]["ci"][0] > 0
+    assert head["vs_model_mae"]["range_mae"]["ci"][1] < 0          # the head's ranges are exact
+    assert "range MAE (m) head − the captioner" in report_section(head)
     assert head["bev_ap"]["overall"]["Sedan@0.5"] == pytest.approx(1.0)
     assert head["bev_ap"]["per_weather"]["fog"]["Bus or Truck@0.3"] == pytest.approx(1.0)
     assert head["counting"]["count_rmse"] == 0.0

@@ -219,9 +219,10 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
 # ----------------------------------------------------------------------------- training
 @contextmanager
 def one_thread():
-    """The decoder's products are small (24 queries × 128 channels): on the shared 2-core
-    machine two intra-op threads made a demo step 7× slower than one (1,276 vs 177 ms at load 6,
-    decision 0192), so the head trains on one thread (torchrun workers already do)."""
+    """One intra-op thread for the stage: on the shared 2-core machine torch's two threads
+    wait on each other when the other core is busy: a demo decoder step took 1,276 vs 177 ms
+    (load 6), the stride-8 feature pass 972 vs 313 ms per 64 frames (load 3) (decision 0192).
+    torchrun workers already run with OMP_NUM_THREADS=1."""
     import torch
 
     before = torch.get_num_threads()
@@ -422,6 +423,12 @@ def choose_threshold(frames, dets, captions: CaptionsConfig) -> tuple[float, dic
 # ----------------------------------------------------------------------------- the stage
 def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
         captions: CaptionsConfig) -> dict:
+    with one_thread():           # features, training and prediction alike (decision 0192)
+        return _run(cfg, inputs, out, scratch, captions)
+
+
+def _run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+         captions: CaptionsConfig) -> dict:
     from stages.common.jsonl import write_jsonl
     from stages.detection.metrics import evaluate
     from stages.training.checkpoint import save_tensors_atomic, write_json_atomic
@@ -438,10 +445,9 @@ def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
         for mem in memories.values():
             mem.prepare()
     t1 = time.perf_counter()
-    with one_thread():
-        tensors, meta = train_to_final_checkpoint(
-            job, lambda j: train(j, memories if cfg.nproc == 1 else None), "stages.detect",
-            cfg.nproc, "detect")
+    tensors, meta = train_to_final_checkpoint(
+        job, lambda j: train(j, memories if cfg.nproc == 1 else None), "stages.detect",
+        cfg.nproc, "detect")
     t2 = time.perf_counter()
 
     head = build_head(job, encoder, tuple(memories["val"].radar.frame_shape[1:]))

@@ -113,17 +113,28 @@ stages:
     - params.yaml:
       - lm_prior
       - vlm
+      - captions
     deps:
     - artifacts/__init__.py
     - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
+    - schemas/captions.py
     - schemas/lm_prior.py
     - schemas/vlm.py
     - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/jsonl.py
     - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/camera.py
+    - stages/kradar/camera_corpus.py
+    - stages/kradar/geometry.py
+    - stages/kradar/scene.py
     - stages/lm_prior.py
     - stages/training/__init__.py
     - stages/training/schedule.py
@@ -131,7 +142,9 @@ stages:
     - stages/vlm/configs.py
     - stages/vlm/data.py
     - stages/vlm/prompts.py
+    - stages/vlm/siglip.py
     - stages/vlm/tokenizer.py
+    - stages/vlm/vision.py
     - .pipeline/refs/captions.json
     outs:
     - .pipeline/refs/lm_prior.json:
@@ -231,6 +244,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/job.py
     - stages/training/precision.py
     - stages/training/schedule.py
     - stages/training/seed.py

@@ -100,7 +100,7 @@ align:
   fov_max_abs_azimuth_deg: 53.0
 
 detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
-  enabled: false          # true: train it and score it beside the captions (decision 0190)
+  enabled: false          # true: train it and score it beside the captions (decisions 0190, 0192)
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
@@ -110,7 +110,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   heads: 4
   ffn: 256
   dropout: 0.0
-  epochs: 40
+  epochs: 8               # 8 x 75 steps: the stage's 2-minute budget (decision 0192)
   batch_size: 32
   lr: 0.0005
   weight_decay: 0.0001
@@ -136,6 +136,16 @@ lm_prior:
   kv_heads: 2
   batch_size: 32
   lr: 0.002
+  vision: false           # true: pretrain as a VLM, own vision tower on rendered scenes (0200)
+  corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)
+  holdout: 64             # of them, held out: caption loss with true vs shuffled images
+  text_fraction: 0.5      # share of each batch that is text-only train captions (empty slot)
+  image_tokens: 16        # merged tokens per image, as many as Stage 2's radar tokens
+  patch_size: 16          # pixels; image side = sqrt(image_tokens) * 2 * patch_size = 128
+  vision_layers: 2
+  vision_width: 64
+  vision_heads: 2
+  workers: 2              # rendering processes; the corpus does not depend on it
 
 finetune:
   encoder: radar          # radar | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch

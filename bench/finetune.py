@@ -1,6 +1,8 @@
-"""Stage 2 throughput: training tokens/s and greedy decode captions/s.
+"""Stage 2 throughput: training tokens/s and greedy decode captions/s, in fp32 and under bf16
+autocast (decision 0201), with the achieved GFLOP/s as a fraction of this machine's bf16 matmul
+peak measured in the same run.
 
-    python bench/finetune.py                 # demo-size LM on this CPU
+    python bench/finetune.py                 # demo-size LM on this CPU, fp32 then bf16
     python bench/finetune.py --paper-3b      # one timed training step at the exact
                                              # Qwen2.5-VL-3B config, random weights (GPU)
 
@@ -56,15 +58,40 @@ def main() -> None:
     p.add_argument("--decode-frames", type=int, default=64)
     p.add_argument("--max-new-tokens", type=int, default=70)
     p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--precision", choices=["float32", "bfloat16", "both"], default="both",
+                   help="autocast of the demo-size LM (the 3B config always runs in bf16)")
     args = p.parse_args()
+    if args.threads:
+        import torch
 
+        torch.set_num_threads(args.threads)
+    if args.paper_3b:
+        print(json.dumps(run(args, "bfloat16"), indent=1))
+        return
+    from stages.training.precision import matmul_peak_gflops
+
+    peak = matmul_peak_gflops("bfloat16")
+    results = []
+    for precision in (["float32", "bfloat16"] if args.precision == "both" else [args.precision]):
+        r = run(args, precision)
+        r["bf16_matmul_peak_gflops"] = round(peak, 1)
+        r["fraction_of_bf16_peak"] = round(r["train_gflops"] / peak, 4)
+        print(json.dumps(r), flush=True)
+        results.append(r)
+    if len(results) == 2:
+        f32, b16 = results
+        print(json.dumps({"bf16_vs_fp32_train_steps": round(f32["train_step_s"] / b16["train_step_s"], 2),
+                          "bf16_vs_fp32_decode": round(b16["decode_captions_per_s"]
+                                                       / f32["decode_captions_per_s"], 2)}))
+
+
+def run(args, precision: str) -> dict:
     import torch
 
+    from stages.training.precision import autocast as precision_autocast
     from stages.vlm.generate import greedy
     from stages.vlm.prompts import build_inputs
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     lm, projector, dev, dtype = build(args)
     vocab = lm.get_input_embeddings().weight.shape[0]
@@ -73,7 +100,10 @@ def main() -> None:
     prompt = prompt[:4] + [image_pad] * args.tokens + prompt[4:]
     params = [q for q in [*lm.parameters(), *projector.parameters()] if q.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4)
-    autocast = torch.autocast(dev.type, dtype=dtype, enabled=dtype != torch.float32)
+    if dtype != torch.float32:  # the 3B config is loaded in bf16
+        autocast = torch.autocast(dev.type, dtype=dtype)
+    else:
+        autocast = precision_autocast(precision, dev)
     lm.train()
 
     def step():
@@ -86,7 +116,10 @@ def main() -> None:
         loss.backward()
         opt.step()
 
-    step()  # warm-up (allocation, kernel selection)
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:  # forward + backward of one step
+        step()
     if dev.type == "cuda":
         torch.cuda.synchronize()
     t0 = time.perf_counter()
@@ -98,8 +131,9 @@ def main() -> None:
     result = {"device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu",
               "threads": torch.get_num_threads(), "config": "qwen2.5-vl-3b" if args.paper_3b
               else f"small(h={args.hidden}, layers={args.layers}, vocab={args.vocab})",
-              "batch": args.batch, "seq_len": len(prompt) + args.caption,
+              "precision": precision, "batch": args.batch, "seq_len": len(prompt) + args.caption,
               "train_step_s": train_s,
+              "train_gflops": counter.get_total_flops() / train_s / 1e9,
               "train_tokens_per_s": args.batch * (len(prompt) + args.caption) / train_s}
     if dev.type == "cuda":
         result["peak_gpu_mem_gib"] = torch.cuda.max_memory_allocated() / 2**30
@@ -109,7 +143,7 @@ def main() -> None:
         feats = torch.randn(args.decode_frames, args.tokens, 512, device=dev)
         t0 = time.perf_counter()
         n_tokens = 0
-        with torch.no_grad():
+        with torch.no_grad(), autocast:
             for s in range(0, args.decode_frames, args.batch):
                 b = build_inputs(lm, prompt, projector(feats[s:s + args.batch]), None, pad, image_pad)
                 # eos = -1: never stops early, so every caption is max_new_tokens long
@@ -119,7 +153,7 @@ def main() -> None:
         result.update({"decode_captions_per_s": args.decode_frames / dec_s,
                        "decode_tokens_per_s": n_tokens / dec_s,
                        "max_new_tokens": args.max_new_tokens})
-    print(json.dumps(result, indent=1))
+    return result
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ class DecodeConfig(Section):
     batch_size: BatchSize = 32
     swap_test: bool = True   # also decode with radar tokens replaced by zeros and by noise
     seed: Seed = 0  # of the swap test's noise
-    precision: Precision = "auto"  # bf16 autocast where the CPU/GPU has bf16 units (decision 0201)
+    precision: Precision = "float32"  # demo LM decodes 0.71x as fast under bf16 (decision 0201)
 
 
 class DecodeOutputs(Outputs):

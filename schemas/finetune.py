@@ -17,7 +17,9 @@ class FinetuneConfig(Section):
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)
     lora_dropout: float = Field(0.0, ge=0, lt=1)
-    precision: Precision = "auto"  # bf16 autocast where the CPU/GPU has bf16 units (decision 0201)
+    # float32: the demo LM (H = 128) trains 0.90x as fast under bf16 autocast (decision 0201);
+    # auto: bf16 where the hardware has bf16 units. A bf16/fp16 `vlm.dtype` autocasts regardless.
+    precision: Precision = "float32"
     epochs: Epochs = 6  # demo: chosen by the val caption loss (docs/performance.md)
     batch_size: BatchSize = 16  # global batch (split over nproc ranks)
     lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4

@@ -16,7 +16,7 @@ class SiglipPriorConfig(Section):
     holdout: Count = 400   # of them, held out for the validation loss
     epochs: Epochs = 3
     batch_size: BatchSize = 64
-    precision: Precision = "auto"  # bf16 autocast where the CPU has bf16 units (decision 0201)
+    precision: Precision = "float32"  # auto: bf16 where the CPU has it; not measured to pay (0201)
     lr: LearningRate = 2e-3
     weight_decay: Decay = 0.05
     # Weight of the two-view term: patch tokens of one scene under two looks (road, light,

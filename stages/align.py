@@ -245,10 +245,12 @@ def _train(job: dict, ctx) -> None:
                 pred = model(x)
             loss = alignment_loss(pred.float(), y)
             if not torch.isfinite(loss):
+                hint = (" or bf16 arithmetic overflowed: rerun with -s align.precision=float32"
+                        if precision == "bfloat16" else "")
                 raise FloatingPointError(
                     f"align: loss {loss.item()} at step {step}: a batch holds a non-finite "
                     f"radar frame or teacher token that no bad-frame list names (re-run "
-                    f"project/teacher with this code so their manifests list it)")
+                    f"project/teacher with this code so their manifests list it){hint}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             ddp.average_gradients(params, ctx)

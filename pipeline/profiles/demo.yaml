@@ -61,7 +61,7 @@ siglip_prior:             # demo stand-in for SigLIP's web pretraining (teacher.
   holdout: 400
   epochs: 3
   batch_size: 64
-  precision: auto         # auto (bf16 on a CPU with AMX/AVX512-BF16, else fp32) | bfloat16 | float32
+  precision: float32      # float32 | bfloat16 | auto (bf16 where the CPU has it; decision 0201)
   lr: 0.002
   weight_decay: 0.05
   invariance: 0.1         # pull a scene's tokens under two looks together (0: one view)
@@ -86,7 +86,7 @@ align:
   output_norm: layernorm  # layernorm | none (the paper's failure mode)
   output_stride: auto     # auto: 32 (ResNet-18) where layer4 has the token grid's cells, else
                           # 16 | 8 (dilated layer3/4): 8 here, an 8×4 map (decisions 0069, 0201)
-  precision: auto         # auto (bf16 on a CPU with AMX/AVX512-BF16 or a bf16 GPU) | bfloat16 | float32
+  precision: auto         # bf16 on a CPU with AMX/AVX512-BF16 or a bf16 GPU, else fp32 (decision 0201)
   epochs: 2
   batch_size: 16
   lr: 0.001
@@ -152,7 +152,7 @@ finetune:
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
-  precision: auto         # auto (bf16 autocast where the hardware has bf16 units) | bfloat16 | float32
+  precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
   epochs: 6               # chosen on the val caption loss (docs/performance.md)
   batch_size: 16
   lr: 0.002
@@ -171,7 +171,7 @@ decode:
   batch_size: 32
   swap_test: true         # decode again with the radar input replaced by zeros and by noise
   seed: 0
-  precision: auto         # auto (bf16 autocast where the hardware has bf16 units) | bfloat16 | float32
+  precision: float32      # bf16 autocast decodes this small LM 0.71x as fast (decision 0201)
 
 score:
   predictions: null       # a predictions JSONL to score instead of decode's output

@@ -62,11 +62,16 @@ def floor_pass(root: Path) -> float:
     return time.perf_counter() - t0
 
 
+# The stub tree's weathers are drawn at random, not K-RADAR's: a train sequence may be foggy.
+# This bench measures scale, not the split, so the held-out-weather check is off here.
+NO_HELDOUT = ("-s", "ingest.heldout_weathers=[]")
+
+
 def run_ingest(root: Path, n_seq: int, store: Path, extra: list[str]) -> dict:
     train = [s for s in range(1, n_seq + 1) if s not in VAL + TEST]
     cmd = [sys.executable, "-m", "pipeline", "run", "-c", "paper", "--until", "ingest",
            "--store", str(store), "--json", "-s", f"ingest.roots=[{root}]",
-           "-s", f"ingest.split.train={train}", *extra]
+           "-s", f"ingest.split.train={train}", *NO_HELDOUT, *extra]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PIPELINE_PROGRESS": "0"}
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -82,7 +87,7 @@ def run_ingest(root: Path, n_seq: int, store: Path, extra: list[str]) -> dict:
     manifest = json.loads(subprocess.run(
         [sys.executable, "-m", "pipeline", "show", "ingest", "-c", "paper", "--store",
          str(store), "--json", "-s", f"ingest.roots=[{root}]", "-s",
-         f"ingest.split.train={train}", *extra],
+         f"ingest.split.train={train}", *NO_HELDOUT, *extra],
         cwd=ROOT, env=env, capture_output=True, text=True).stdout)
     return {"seconds": round(seconds, 2), "stage_seconds": stage.get("seconds"),
             "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 2),

@@ -150,9 +150,10 @@ STAGES: tuple[StageSpec, ...] = (
               reads=_splits(*TRAIN_VAL)),
     StageSpec("decode", "stages.decode",
               _with_lm_prior("ingest", "project", "captions", "align", "finetune"),
-              extra_sections=("vlm",), reads=_splits("test")),
-    # The prior baseline is the modal train caption; the rest is the test split.
-    StageSpec("score", "stages.score", _score_inputs, reads=_splits("train", "test")),
+              extra_sections=("vlm",), reads=_splits("val", "test")),  # it captions both
+    # The prior baseline is the modal train caption; the rest is the scored split (val or test).
+    StageSpec("score", "stages.score", _score_inputs,
+              reads=lambda cfg: ("train", cfg.score.split)),
 )
 
 

@@ -52,3 +52,12 @@ AzimuthDeg = Annotated[float, Field(gt=0, le=90)]          # half-width of a fie
 SequenceId = Annotated[int, Field(ge=1, le=1_000_000)]     # K-RADAR sequence folder number
 ImageSize = Annotated[int, Field(ge=8, le=16_384)]          # pixels of an image side
 GridSide = Annotated[int, Field(ge=1, le=256)]             # tokens along one side of a grid
+
+
+def holdout_below_corpus(holdout: int, info) -> int:
+    """A pretraining corpus's `holdout` must leave scenes to train on: the `holdout` validator
+    of every section with `corpus_size` (`field_validator("holdout")(holdout_below_corpus)`)."""
+    corpus = info.data.get("corpus_size")
+    if corpus is not None and holdout >= corpus:
+        raise ValueError(f"must be smaller than corpus_size ({corpus})")
+    return holdout

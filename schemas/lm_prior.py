@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from .base import BatchSize, Count, Fraction, LearningRate, Outputs, Procs, Section, Seed, Steps
+from .base import (BatchSize, Count, Fraction, LearningRate, Outputs, Procs, Section, Seed, Steps,
+                   holdout_below_corpus)
 
 
 class LmPriorConfig(Section):
@@ -59,13 +60,7 @@ class LmPriorConfig(Section):
                              "tower's 2-D rotary embedding splits each head in four")
         return heads
 
-    @field_validator("holdout")
-    @classmethod
-    def _holdout_fits(cls, holdout: int, info: ValidationInfo) -> int:
-        corpus = info.data.get("corpus_size")
-        if corpus is not None and holdout >= corpus:
-            raise ValueError(f"must be smaller than corpus_size ({corpus})")
-        return holdout
+    _holdout_fits = field_validator("holdout")(holdout_below_corpus)
 
 
 class LmPriorOutputs(Outputs):

@@ -3,10 +3,10 @@ corpus of random simulated camera scenes, standing in for the paper's pretrained
 as `lm_prior` stands in for pretrained Qwen (decision 0067)."""
 from __future__ import annotations
 
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Field, field_validator
 
-from .base import (AzimuthDeg, BatchSize, Count, Decay, Epochs, LearningRate, Outputs, Precision, Procs,
-                   RangeM, Section, Seed)
+from .base import (AzimuthDeg, BatchSize, Count, Decay, Epochs, LearningRate, Outputs, Precision,
+                   Procs, RangeM, Section, Seed, holdout_below_corpus)
 from .teacher import SiglipDemoConfig
 
 
@@ -28,13 +28,7 @@ class SiglipPriorConfig(Section):
     fov_max_abs_azimuth_deg: AzimuthDeg = 53.0
     vision: SiglipDemoConfig = Field(default_factory=SiglipDemoConfig)
 
-    @field_validator("holdout")
-    @classmethod
-    def _holdout_fits(cls, holdout: int, info: ValidationInfo) -> int:
-        corpus = info.data.get("corpus_size")
-        if corpus is not None and holdout >= corpus:
-            raise ValueError(f"must be smaller than corpus_size ({corpus})")
-        return holdout
+    _holdout_fits = field_validator("holdout")(holdout_below_corpus)
 
 
 class SiglipPriorOutputs(Outputs):

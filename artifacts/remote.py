@@ -4,6 +4,8 @@ resumable push and pull of whole artifacts, of chosen partitions, and remote gc.
 Layout (docs/store.md §8, decision 0180):
 
     files/<stage>/<64 hex>                  file bodies, named by their BLAKE2b digest
+    packs/<stage>/<64 hex>                  small bodies end to end (decision 0181) ...
+    packs/<stage>/<64 hex>.idx              ... and where each is in it, written after the pack
     partitions/<stage>/<pkey>/manifest.json a partition (its files are in files/<stage>/)
     objects/<stage>/<key>/manifest.json     an artifact: the commit point, uploaded last
     refs/<who>/<stage>.json                 the key each colleague (user@host) pushed last
@@ -11,7 +13,10 @@ Layout (docs/store.md §8, decision 0180):
 A body's name is its content, so it is written once and never changes: two colleagues pushing
 the same artifact at once can only both write the same bytes, a manifest is created only if
 absent (S3 If-None-Match, a hard link on a directory remote) and only after every file it names
-has landed, and an interrupted push resumes from one listing of `files/<stage>/`.
+has landed, and an interrupted push resumes from one listing of `files/<stage>/` and
+`packs/<stage>/`. Bodies up to PACK_FILE bytes travel in packs of up to PACK_FILES of them, so
+a store of 20,000 Zarr chunks costs tens of requests, not 20,000: an object store's cost is per
+request (decision 0181). A pack is named by the hash of its index, so it too is written once.
 
 A remote is untrusted: a pulled manifest may only name plain relative paths inside its own
 artifact, no entry may be a symlink, and every byte is checked against its digest before it is
@@ -20,6 +25,7 @@ kept. Error messages never contain credentials (see `redact`).
 from __future__ import annotations
 
 import getpass
+import hashlib
 import json
 import os
 import re
@@ -42,7 +48,13 @@ from .store import Store
 MAX_MANIFEST_BYTES = 512 << 20
 BIG = 32 << 20          # files above this stream from disk (hashed alongside); smaller go in memory
 DEFAULT_JOBS = 16       # concurrent transfers: enough to fill a wire with small files, bounded
+PACK_FILE = 1 << 20     # bodies up to this size travel in packs (decision 0181) ...
+PACK_FILES = 1024       # ... of at most this many bodies ($PIPELINE_REMOTE_PACK_FILES) ...
+PACK_MIN = 64           # ... and at least this many, when there are enough to fill every job
+PACK_BYTES = 64 << 20   # a pack (and a ranged read of one) holds at most this many bytes
+PACK_GAP = 1 << 20      # pull reads neighbouring bodies of a pack in one range across this gap
 _HEX = re.compile(r"[0-9a-f]{64}")
+_IDX = re.compile(r"([0-9a-f]{64})\.idx")
 _SECRET_ENV = ("AWS_SECRET_ACCESS_KEY", "AWS_ACCESS_KEY_ID", "AWS_SESSION_TOKEN",
                "GOOGLE_APPLICATION_CREDENTIALS", "AZURE_STORAGE_KEY", "AZURE_STORAGE_SAS_TOKEN")
 _USERINFO = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*://)[^/@\s]+@")
@@ -131,9 +143,9 @@ class Stats:
     skipped_files: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
-    def add(self, n_bytes: int) -> None:
+    def add(self, n_bytes: int, n_files: int = 1) -> None:
         with self.lock:
-            self.files += 1
+            self.files += n_files
             self.bytes += n_bytes
 
 
@@ -144,10 +156,20 @@ class Upload:
     size: int
 
 
+@dataclass(frozen=True)
+class Packed:
+    """Where a body is inside a pack on the remote."""
+
+    pack: str      # the pack's hex name
+    offset: int
+    size: int
+
+
 class Remote:
     """A remote store at an fsspec URL; `jobs` bounds concurrent transfers."""
 
-    def __init__(self, url: str, jobs: int | None = None) -> None:
+    def __init__(self, url: str, jobs: int | None = None,
+                 pack_files: int | None = None) -> None:
         import fsspec
 
         self.url = url
@@ -166,8 +188,12 @@ class Remote:
         self.local = bool({"file", "local"} & set(protocol))
         env_jobs = os.environ.get("PIPELINE_REMOTE_JOBS")
         self.jobs = max(1, jobs or (int(env_jobs) if env_jobs and env_jobs.isdigit() else DEFAULT_JOBS))
+        env_pack = os.environ.get("PIPELINE_REMOTE_PACK_FILES")
+        self.pack_files = max(1, pack_files or (int(env_pack) if env_pack and env_pack.isdigit()
+                                                else PACK_FILES))
         self.stats = Stats()
         self._made: set[str] = set()
+        self._packed: dict[str, dict[str, Packed]] = {}  # stage -> digest hex -> where
 
     # -- paths and calls --------------------------------------------------------------------
     def _path(self, *parts: str) -> str:
@@ -175,6 +201,9 @@ class Remote:
 
     def body_path(self, stage: str, digest: str) -> str:
         return self._path("files", stage, _hex(digest))
+
+    def pack_path(self, stage: str, pack: str) -> str:
+        return self._path("packs", stage, pack)
 
     def _manifest_path(self, kind: str, stage: str, key: str) -> str:
         return self._path(kind, stage, key, MANIFEST)
@@ -272,13 +301,102 @@ class Remote:
         m = self._read_manifest(self._manifest_path("partitions", stage, pkey), where)
         return check_partition_manifest(m, stage, pkey, where)
 
+    # -- packs ----------------------------------------------------------------------------
+    def _read_index(self, stage: str, pack: str, pack_size: int) -> dict[str, Packed]:
+        """Digest hex -> where, from one pack's index. An unreadable or inconsistent index is
+        ignored (its bodies count as absent: a push re-sends them, a pull reports them
+        missing); the bytes themselves are checked against their digests when read."""
+        try:
+            raw = self.fs.cat_file(f"{self.pack_path(stage, pack)}.idx", start=0,
+                                   end=MAX_MANIFEST_BYTES + 1)
+            bodies = json.loads(raw)["bodies"]
+            out = {}
+            for h, (offset, size) in bodies.items():
+                ok = (_HEX.fullmatch(h) and type(offset) is int and type(size) is int
+                      and 0 <= offset and 0 <= size and offset + size <= pack_size)
+                if not ok:
+                    return {}
+                out[h] = Packed(pack, offset, size)
+            return out
+        except FileNotFoundError:
+            return {}  # removed since the listing (gc)
+        except (ValueError, TypeError, KeyError, AttributeError, UnicodeDecodeError):
+            return {}
+        except Exception as e:  # noqa: BLE001
+            raise RemoteError(self._scrub(f"remote {self.display}: reading pack index "
+                                          f"{stage}/{pack[:12]}: {type(e).__name__}: {e}")) from None
+
+    def _locations(self, stage: str, refresh: bool = False) -> dict[str, Packed]:
+        """Digest hex -> where, for every pack of `stage` whose index landed: one listing of
+        `packs/<stage>/` and one read per index, cached on this Remote."""
+        if refresh or stage not in self._packed:
+            listing = self._listing(self._path("packs", stage))
+            indexed = [(m.group(1), int(listing[m.group(1)].get("size") or 0))
+                       for rel in sorted(listing)
+                       if (m := _IDX.fullmatch(rel)) and m.group(1) in listing]
+            found: dict[str, Packed] = {}
+            for part in self._parallel(lambda h=h, n=n: self._read_index(stage, h, n)
+                                       for h, n in indexed):
+                for digest, at in part.items():
+                    found.setdefault(digest, at)
+            self._packed[stage] = found
+        return self._packed[stage]
+
+    def _locate(self, stage: str, hexes: Iterable[str]) -> dict[str, Packed]:
+        """Like `_locations`, re-listed once if a body is not in the cached one (another
+        colleague may have pushed since)."""
+        cached = stage in self._packed
+        found = self._locations(stage)
+        if cached and any(h not in found for h in hexes):
+            found = self._locations(stage, refresh=True)
+        return found
+
+    def _read_span(self, stage: str, pack: str,
+                   members: list[tuple[Packed, Mapping[str, Any], str]]) -> list[bytes]:
+        """Bodies of one pack (sorted by offset) in one ranged read, each checked against its
+        manifest entry before it is returned."""
+        path, first = self.pack_path(stage, pack), members[0][2]
+        if self.local and self._call(f"reading {first}", self.fs.info, path).get("islink"):
+            raise UnsafeManifestError(f"{first}: its pack {pack[:12]}… is a symlink on the "
+                                      "remote; rejected")
+        start = members[0][0].offset
+        end = max(at.offset + at.size for at, _e, _w in members)
+        try:
+            data = self.fs.cat_file(path, start=start, end=end)
+        except FileNotFoundError:
+            raise CorruptRemoteError(f"{first}: its pack {self.display}/packs/{stage}/"
+                                     f"{pack[:12]}… is missing on the remote") from None
+        except Exception as e:  # noqa: BLE001
+            raise RemoteError(self._scrub(f"remote {self.display}: reading {first}: "
+                                          f"{type(e).__name__}: {e}")) from None
+        out = []
+        for at, entry, where in members:
+            body = data[at.offset - start:at.offset - start + at.size]
+            if len(body) != entry["size"] or bytes_digest(body) != entry["digest"]:
+                raise CorruptRemoteError(f"{where}: does not match its manifest digest (in pack "
+                                         f"{stage}/{pack[:12]}…); the remote object is corrupt, "
+                                         "refused")
+            out.append(body)
+        return out
+
     def read_bytes(self, stage: str, entry: Mapping[str, Any], where: str) -> bytes:
-        """One file body, checked against its manifest entry before it is returned."""
+        """One file body (from its pack or its own object), checked against its manifest
+        entry before it is returned."""
+        if entry["size"] == 0 and entry["digest"] == bytes_digest(b""):
+            return b""  # nothing to fetch (and S3 refuses a range over an empty object)
+        h = _hex(entry["digest"])
+        at = self._locate(stage, [h]).get(h)
+        if at is not None:
+            return self._read_span(stage, at.pack, [(at, entry, where)])[0]
+        return self._read_loose(stage, entry, where)
+
+    def _read_loose(self, stage: str, entry: Mapping[str, Any], where: str) -> bytes:
+        """A body stored as its own object (`files/<stage>/<hex>`), checked."""
+        if entry["size"] == 0 and entry["digest"] == bytes_digest(b""):
+            return b""
         path = self.body_path(stage, entry["digest"])
         if self.local and self._call(f"reading {where}", self.fs.info, path).get("islink"):
             raise UnsafeManifestError(f"{where}: is a symlink on the remote; rejected")
-        if entry["size"] == 0 and entry["digest"] == bytes_digest(b""):
-            return b""  # nothing to fetch (and S3 refuses a range over an empty object)
         try:
             data = self.fs.cat_file(path, start=0)  # a ranged GET: no HEAD for the size first
         except FileNotFoundError:
@@ -296,7 +414,7 @@ class Remote:
     def _fetch(self, stage: str, entry: Mapping[str, Any], dests: list[Path], where: str) -> None:
         """Download one body to every path in `dests`, verified before it is kept."""
         if entry["size"] <= BIG:
-            data = self.read_bytes(stage, entry, where)
+            data = self._read_loose(stage, entry, where)
             for dest in dests:
                 with open(dest, "xb") as f:
                     f.write(data)
@@ -334,8 +452,39 @@ class Remote:
                 if slot[0]["size"] != entry["size"]:
                     raise UnsafeManifestError(f"{where}: {rel!r} has two sizes for one digest")
                 slot[1].append(dest)
-        self._parallel(lambda e=e, d=d, w=w: self._fetch(stage, e, d, w)
-                       for e, d, w in by_digest.values())
+        empty = bytes_digest(b"")
+        wanted = [h for h, (e, _d, _w) in by_digest.items() if e["digest"] != empty]
+        located = self._locate(stage, (_hex(d) for d in wanted)) if wanted else {}
+        loose, spans = [], []
+        by_pack: dict[str, list[tuple[Packed, Mapping[str, Any], str, list[Path]]]] = {}
+        for digest, (entry, dests, where) in by_digest.items():
+            at = located.get(_hex(digest)) if digest != empty else None
+            if at is None:
+                loose.append((entry, dests, where))
+            else:
+                by_pack.setdefault(at.pack, []).append((at, entry, where, dests))
+        for pack, members in by_pack.items():  # neighbours in one ranged read
+            members.sort(key=lambda m: m[0].offset)
+            span, end = [members[0]], members[0][0].offset + members[0][0].size
+            for m in members[1:]:
+                at = m[0]
+                if at.offset > end + PACK_GAP or at.offset + at.size - span[0][0].offset > PACK_BYTES:
+                    spans.append((pack, span))
+                    span, end = [m], at.offset + at.size
+                else:
+                    span.append(m)
+                    end = max(end, at.offset + at.size)
+            spans.append((pack, span))
+
+        def fetch_span(pack: str, span: list) -> None:  # noqa: ANN001
+            bodies = self._read_span(stage, pack, [(at, e, w) for at, e, w, _d in span])
+            for (_at, entry, _w, dests), body in zip(span, bodies):
+                for dest in dests:
+                    with open(dest, "xb") as f:
+                        f.write(body)
+                self.stats.add(entry["size"] * len(dests))
+        self._parallel([*(lambda p=p, sp=sp: fetch_span(p, sp) for p, sp in spans),
+                        *(lambda e=e, d=d, w=w: self._fetch(stage, e, d, w) for e, d, w in loose)])
 
     def pull_partition(self, store: Store, stage: str, pkey: str) -> None:
         """Fetch one partition into the local partition store (verified)."""
@@ -436,6 +585,33 @@ class Remote:
             os.replace(target, path)  # a body appears whole or not at all
         self.stats.add(up.size)
 
+    def _write(self, path: str, data: bytes, what: str) -> None:
+        """Write a whole object (on a directory remote: a temp file renamed into place)."""
+        if self.local:
+            tmp = f"{path}.tmp-{uuid.uuid4().hex[:12]}"
+            Path(tmp).write_bytes(data)
+            os.replace(tmp, path)
+        else:
+            self._call(f"uploading {what}", self.fs.pipe_file, path, data)
+
+    def _send_pack(self, stage: str, ups: list[Upload]) -> None:
+        """Upload small bodies as one pack, then its index (the pack's commit point), refusing
+        a local file that does not match its digest. The pack is named by its index's hash."""
+        chunks, bodies, offset = [], {}, 0
+        for up in ups:
+            data = up.src.read_bytes()
+            if len(data) != up.size or bytes_digest(data) != up.digest:
+                raise StoreError(f"local file {up.src} is corrupt (its digest differs from the "
+                                 "manifest; run `pipeline verify`); push refused")
+            bodies[_hex(up.digest)] = [offset, up.size]
+            chunks.append(data)
+            offset += up.size
+        index = canonical_json({"format": 1, "bodies": bodies}).encode()
+        path = self.pack_path(stage, hashlib.blake2b(index, digest_size=32).hexdigest())
+        self._write(path, b"".join(chunks), f"a pack of {len(ups)} files of {stage}")
+        self._write(f"{path}.idx", index, f"a pack index of {stage}")
+        self.stats.add(offset, len(ups))
+
     def _put_manifest(self, path: str, raw: bytes, where: str) -> bool:
         """Create `path` with `raw` unless it exists (then keep it). True if created."""
         self._makedirs(path.rpartition("/")[0])
@@ -465,10 +641,28 @@ class Remote:
         return True
 
     def _present(self, stage: str) -> dict[str, int]:
-        """Digest hex -> size of every body of `stage` on the remote (one listing)."""
+        """Digest hex -> size of every body of `stage` on the remote: one listing of its
+        files, one of its packs and one read per pack index."""
         found = self._listing(self._path("files", stage))
-        return {rel: int(info.get("size") or 0) for rel, info in found.items()
-                if _HEX.fullmatch(rel)}
+        present = {rel: int(info.get("size") or 0) for rel, info in found.items()
+                   if _HEX.fullmatch(rel)}
+        for h, at in self._locations(stage, refresh=True).items():
+            present.setdefault(h, at.size)
+        return present
+
+    def _packs(self, ups: list[Upload]) -> list[list[Upload]]:
+        """Small bodies in order, cut into packs: at most `pack_files` bodies and PACK_BYTES
+        each, and enough packs to keep every job busy (not fewer than PACK_MIN bodies)."""
+        per = min(self.pack_files, max(PACK_MIN, -(-len(ups) // self.jobs)))
+        packs: list[list[Upload]] = []
+        size = 0
+        for up in ups:
+            if not packs or len(packs[-1]) >= per or size + up.size > PACK_BYTES:
+                packs.append([])
+                size = 0
+            packs[-1].append(up)
+            size += up.size
+        return packs
 
     def push(self, store: Store, stage: str, key: str,
              partitions: Iterable[str] | None = None) -> dict[str, int]:
@@ -516,9 +710,15 @@ class Remote:
         present = self._present(stage)
         todo = [u for u in wanted.values() if present.get(_hex(u.digest)) != u.size]
         self.stats.skipped_files += len(wanted) - len(todo)
-        if todo:
+        small = [u for u in todo if u.size <= PACK_FILE]
+        large = [u for u in todo if u.size > PACK_FILE]
+        if large:
             self._makedirs(self._path("files", stage))
-        self._parallel(lambda u=u: self._send(stage, u) for u in todo)
+        if small:
+            self._makedirs(self._path("packs", stage))
+        self._parallel([*(lambda g=g: self._send_pack(stage, g) for g in self._packs(small)),
+                        *(lambda u=u: self._send(stage, u) for u in large)])
+        self._packed.pop(stage, None)  # what is where changed
 
     # -- refs -------------------------------------------------------------------------------
     def _ref_path(self, who: str, stage: str) -> str:
@@ -564,13 +764,14 @@ class Remote:
         """Remove what no ref of the remote reaches and is older than the cutoff.
 
         Kept: every artifact a ref names and, through the `inputs` of recipes, what it was made
-        from; their partitions; every body a kept or young manifest names; anything younger
-        than the cutoff (a push in progress uploads bodies before its manifest). Manifests go
-        first, so an artifact vanishes whole. Returns what was (dry run: would be) removed.
+        from; their partitions; every body a kept or young manifest names, and every pack that
+        holds one (a pack goes whole or not at all); anything younger than the cutoff (a push
+        in progress uploads bodies before its manifest). Manifests go first, so an artifact
+        vanishes whole. Returns what was (dry run: would be) removed.
         """
         cutoff = time.time() - older_than_s
         listing = {kind: self._listing(self._path(kind)) for kind in ("objects", "partitions",
-                                                                      "files")}
+                                                                      "files", "packs")}
         manifests: dict[tuple[str, str, str], float | None] = {}
         for kind in ("objects", "partitions"):
             for rel, info in listing[kind].items():
@@ -619,10 +820,24 @@ class Remote:
             if (stage, name) not in live and not young(_mtime(info)):
                 removed.append({"kind": "file", "path": f"files/{rel}", "size": info.get("size"),
                                 "reason": "named by no kept manifest"})
+        packs = listing["packs"]
+        for rel, info in sorted(packs.items()):  # a pack goes whole, once none of it is live
+            stage, _, name = rel.partition("/")
+            if not _HEX.fullmatch(name) or young(_mtime(info)):
+                continue
+            bodies = (self._read_index(stage, name, int(info.get("size") or 0))
+                      if f"{rel}.idx" in packs else {})
+            if not any((stage, h) in live for h in bodies):
+                removed.append({"kind": "pack", "path": f"packs/{rel}", "size": info.get("size"),
+                                "reason": "holds no body a kept manifest names"})
         if not dry_run:
-            for r in removed:  # manifests before bodies
+            for r in removed:  # manifests before bodies, a pack's index before the pack
                 path = self._path(r["path"])
-                if r["kind"] == "file":
+                if r["kind"] == "pack":
+                    if f"{r['path'][len('packs/'):]}.idx" in packs:
+                        self._call(f"removing {r['path']}.idx", self.fs.rm_file, f"{path}.idx")
+                    self._call(f"removing {r['path']}", self.fs.rm_file, path)
+                elif r["kind"] == "file":
                     self._call(f"removing {r['path']}", self.fs.rm_file, path)
                 else:
                     self._call(f"removing {r['path']}", self.fs.rm_file, f"{path}/{MANIFEST}")

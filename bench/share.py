@@ -1,7 +1,9 @@
 """Transfer benchmark (issue 16): `pipeline push` / `pull` against `dvc push` / `dvc pull` and a
 raw s3fs put / get (the floor), same objects, same S3 server (moto, on 127.0.0.1 only), one run.
 
-    nice -n 10 python bench/share.py [--small 20000] [--small-kb 4] [--big-mb 1024] [--jobs 16]
+    nice -n 10 python bench/share.py [--files 20000] [--small-kb 4] [--big-mb 1024] [--jobs 16]
+
+(the issue's size by default; `--files 2000 --big-mb 64` is a two-minute smoke of the same code).
 
 Two artifacts: `small`, a partitioned store of N small files (20 partitions, like a Zarr of
 chunks), and `big`, one file of --big-mb MB. Each tool moves the same bytes to its own prefix of
@@ -126,7 +128,8 @@ def files_under(root: Path) -> list[Path]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--small", type=int, default=20000, help="small files (default 20000)")
+    ap.add_argument("--files", "--small", dest="small", metavar="N", type=int, default=20000,
+                    help="small files (default 20000)")
     ap.add_argument("--small-kb", type=int, default=4, help="size of each small file, KiB")
     ap.add_argument("--big-mb", type=int, default=1024, help="size of the big file, MiB")
     ap.add_argument("--jobs", type=int, default=16, help="concurrent transfers, every tool")

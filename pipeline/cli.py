@@ -268,12 +268,13 @@ def push(remote: RemoteOpt = None, store: StoreOpt = None,
          partitions: PartsOpt = None, jobs: JobsOpt = None, json_: JsonOpt = False) -> None:
     """Upload the current artifact of every stage (and its partitions), digest-verified: only
     the files the remote lacks (one listing per stage), concurrently, the manifest last."""
-    from .config import load_config
-    from .registry import load_table
     from .share import push as do_push, split_names
 
     loaded = None
     if not (remote or os.environ.get("PIPELINE_REMOTE")):  # else the config is not needed
+        from .config import load_config
+        from .registry import load_table
+
         table = load_table()
         loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
     rem = _need_remote(remote, loaded, jobs)

@@ -35,10 +35,21 @@ def pushed(tmp_path):
     return fresh, remote_dir, key, pkey
 
 
-def _body(remote_dir: Path, store: Store, key: str, rel: str = "stats.json") -> Path:
-    """Where the remote keeps the body of artifact file `rel` (named by its digest)."""
-    digest = store.manifest("p", key)["files"][rel]["digest"]
-    return remote_dir / "files" / "p" / digest.partition(":")[2]
+def _body(remote_dir: Path, store: Store, key: str, rel: str = "stats.json") -> tuple[Path, int]:
+    """Where the remote keeps the body of artifact file `rel`: (object, offset), the object
+    being its pack (found through the pack indexes) or its own file named by its digest."""
+    h = store.manifest("p", key)["files"][rel]["digest"].partition(":")[2]
+    for idx in (remote_dir / "packs" / "p").glob("*.idx"):
+        bodies = json.loads(idx.read_text())["bodies"]
+        if h in bodies:
+            return idx.with_suffix(""), bodies[h][0]
+    return remote_dir / "files" / "p" / h, 0
+
+
+def _overwrite(obj: Path, offset: int, data: bytes) -> None:
+    with open(obj, "r+b") as f:
+        f.seek(offset)
+        f.write(data)
 
 
 def _writable(p: Path) -> None:
@@ -49,13 +60,14 @@ def _writable(p: Path) -> None:
 
 def test_pull_roundtrip_and_corrupt_object_rejected(pushed):
     fresh, remote_dir, key, pkey = pushed
-    body = _body(remote_dir, Store(fresh.root.parent / "local"), key)
+    body, offset = _body(remote_dir, Store(fresh.root.parent / "local"), key)
+    assert body.parent.name == "p" and body.parent.parent.name == "packs"  # small: packed
     _writable(remote_dir)
-    body.write_text('{"x": 2}')
-    with pytest.raises(CorruptRemoteError, match="stats.json.*does not match"):
+    _overwrite(body, offset, b'{"x": 2}')
+    with pytest.raises(CorruptRemoteError, match="stats.json.*does not match.*in pack"):
         Remote(f"file://{remote_dir}").pull(fresh, "p", key)
     assert not fresh.has("p", key)
-    body.write_text('{"x": 1}')
+    _overwrite(body, offset, b'{"x": 1}')
     # The verified partition from the rejected attempt is kept; only the artifact is re-fetched.
     assert Remote(f"file://{remote_dir}").pull(fresh, "p", key) == {"cached": 1, "restored": 0}
     assert fresh.load("p", key).part("seq1").joinpath("v.bin").read_bytes() == b"partition"
@@ -92,10 +104,10 @@ def test_partition_name_escape_rejected(pushed):
 
 def test_symlinks_on_the_remote_are_rejected(pushed, tmp_path):
     fresh, remote_dir, key, _ = pushed
-    target = _body(remote_dir, Store(fresh.root.parent / "local"), key)
+    target, _ = _body(remote_dir, Store(fresh.root.parent / "local"), key)
     _writable(remote_dir)
-    secret = tmp_path / "secret.txt"
-    secret.write_text('{"x": 1}')  # same bytes: only the symlink check can stop it
+    secret = tmp_path / "secret.bin"
+    secret.write_bytes(target.read_bytes())  # same bytes: only the symlink check can stop it
     target.unlink()
     target.symlink_to(secret)
     with pytest.raises(UnsafeManifestError, match="symlink"):
@@ -193,32 +205,59 @@ def test_noop_push_costs_no_request_per_file(tmp_path):
     remote = Remote(str(tmp_path / "remote"))
     counter = Counting(remote)
     remote.push(store, "p", key)
-    assert counter.calls.get("find") == 2 and "exists" in counter.calls  # bodies, partitions
+    # one listing each of bodies, packs and partitions; no pack index yet to read
+    assert counter.calls.get("find") == 3 and "exists" in counter.calls
     counter.reset()
     assert remote.push(store, "p", key) == {"files": 0, "bytes": 0, "skipped": 1}
     assert counter.calls.get("exists") == 1 and sum(counter.calls.values()) <= 2  # exists -> info
 
 
+def _packed(remote_dir: Path) -> list[int]:
+    """How many bodies each pack (with its index) on a directory remote holds."""
+    return [len(json.loads(i.read_text())["bodies"])
+            for i in sorted((remote_dir / "packs" / "p").glob("*.idx"))]
+
+
+def test_small_files_travel_in_packs_and_cost_a_request_per_pack(tmp_path):
+    store, key = _store_with_parts(tmp_path / "a", n_parts=4, n_files=50)
+    remote = Remote(str(tmp_path / "remote"), jobs=2)
+    assert remote.push(store, "p", key)["files"] == 4 * 50 + 2
+    # 202 distinct small bodies, 2 jobs: two packs of at most 101 (at least PACK_MIN) each.
+    assert sorted(_packed(tmp_path / "remote")) == [101, 101]
+    assert not (tmp_path / "remote" / "files").exists()
+    fresh = Store(tmp_path / "fresh")
+    puller = Remote(str(tmp_path / "remote"))
+    counter = Counting(puller)
+    puller.pull(fresh, "p", key)
+    assert fresh.verify()["ok"] and fresh.manifest("p", key) == store.manifest("p", key)
+    # reads: 1 artifact + 4 partition manifests + 2 indexes + 1 ranged read per pack for the
+    # partitions' files, then 1 for the artifact's own stats.json
+    assert counter.calls.get("cat_file") == 1 + 4 + 2 + 2 + 1, counter.calls
+    assert counter.calls.get("find") == 1  # one listing of the packs
+
+
 def test_interrupted_push_resumes_without_resending(tmp_path, monkeypatch):
     store, key = _store_with_parts(tmp_path / "a", n_parts=4, n_files=50)
-    remote = Remote(str(tmp_path / "remote"), jobs=4)
+    remote = Remote(str(tmp_path / "remote"), jobs=4, pack_files=8)
     sent = []
-    real = Remote._send
+    real = Remote._send_pack
 
-    def flaky(self, stage, up):  # noqa: ANN001, ANN202
-        if len(sent) >= 60:
+    def flaky(self, stage, ups):  # noqa: ANN001, ANN202
+        if len(sent) >= 6:
             raise OSError("connection reset")
-        real(self, stage, up)
-        sent.append(up.digest)
-    monkeypatch.setattr(Remote, "_send", flaky)
+        real(self, stage, ups)
+        sent.append(len(ups))
+    monkeypatch.setattr(Remote, "_send_pack", flaky)
     with pytest.raises(Exception, match="connection reset"):
         remote.push(store, "p", key)
     assert not remote.has("p", key)  # the manifest goes last
-    landed = len(list((tmp_path / "remote" / "files" / "p").iterdir()))
-    monkeypatch.setattr(Remote, "_send", real)
-    again = Remote(str(tmp_path / "remote"))
+    landed = _packed(tmp_path / "remote")
+    assert len(landed) == len(sent) >= 6 and set(landed) == {8}
+    monkeypatch.setattr(Remote, "_send_pack", real)
+    again = Remote(str(tmp_path / "remote"), pack_files=8)
     total = 4 * 50 + 1 + 1  # distinct bodies: chunks, stats.json, the shared same.txt
-    assert again.push(store, "p", key)["files"] == total - landed
+    assert again.push(store, "p", key)["files"] == total - sum(landed)
+    assert sum(_packed(tmp_path / "remote")) == total  # nothing was sent twice
     fresh = Store(tmp_path / "fresh")
     again.pull(fresh, "p", key)
     assert fresh.verify()["ok"]
@@ -241,7 +280,7 @@ def test_gc_remote_keeps_what_refs_reach_and_honours_the_cutoff(tmp_path):
     Remote(url).push(other, "p", "b" * 64)
     assert Remote(url).gc(3600, dry_run=False) == []  # everything is younger than an hour
     dry = Remote(url).gc(0, dry_run=True)
-    assert {r["kind"] for r in dry} == {"artifact", "file"}
+    assert {r["kind"] for r in dry} == {"artifact", "pack"}  # b's bodies: all in one pack
     assert {r["path"] for r in dry if r["kind"] == "artifact"} == {"objects/p/" + "b" * 64}
     assert Remote(url).has("p", "b" * 64)  # a dry run removes nothing
     assert Remote(url).gc(0, dry_run=False) == dry

@@ -129,7 +129,7 @@ def test_gc_remote_is_a_dry_run_unless_yes(fx, tmp_path):
     assert json.loads(kept)["removed"] == []  # the cutoff is honoured
     gone = json.loads(fx.run("gc", "--remote", url, "--older-than", "0s", "--yes",
                              "--json").stdout)["removed"]
-    assert {r["kind"] for r in gone} == {"artifact", "file"}
+    assert {r["kind"] for r in gone} == {"artifact", "pack"}  # stale bodies: whole packs
     assert all(stale["captions"] not in r["path"] for r in gone)
     _wipe(fx.store)
     acts = fx.actions("-s", "captions.top_k=3", "--remote", url)
@@ -198,8 +198,10 @@ def test_notebook_reads_a_pushed_run_from_the_remote(tmp_path, s3_env):
     chunk = "radar/c/2/0/0/0"
     entry = ref.manifest["partitions"]["38"]["files"][f"radar.zarr/{chunk}"]
     s3 = boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], region_name="us-east-1")
-    s3.put_object(Bucket=bucket, Key=f"team/files/project/{entry['digest'].partition(':')[2]}",
-                  Body=b"\0" * entry["size"])
+    pack, offset = _find_packed(s3, bucket, "team/packs/project/", entry["digest"])
+    body = bytearray(s3.get_object(Bucket=bucket, Key=pack)["Body"].read())
+    body[offset:offset + entry["size"]] = b"\0" * entry["size"]
+    s3.put_object(Bucket=bucket, Key=pack, Body=bytes(body))
     lazy = nb.open_zarr("project", "38")
     with pytest.raises(CorruptRemoteError, match=f"parts/38/radar.zarr/{chunk}.*corrupt"):
         lazy.radar.load()
@@ -230,21 +232,33 @@ def _parts_store(root: Path, salt: str, n_parts: int = 4, n_files: int = 40):
     return store, key
 
 
-def _push_cmd(store, url: str, *extra: str):
+def _push_cmd(store, url: str, *extra: str, **more_env: str):
     import os
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "PIPELINE_STAGES"}
-    env.update(PYTHONPATH=str(REPO), PIPELINE_PROGRESS="0")
+    env.update(PYTHONPATH=str(REPO), PIPELINE_PROGRESS="0", **more_env)
     return subprocess.Popen([sys.executable, "-m", "pipeline", "push", "--store", str(store.root),
                              "--remote", url, *extra], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _bodies(s3, bucket: str, prefix: str) -> int:
+def _keys(s3, bucket: str, prefix: str) -> list[str]:
     pages = s3.get_paginator("list_objects_v2").paginate(Bucket=bucket, Prefix=prefix)
-    return sum(p.get("KeyCount", 0) for p in pages)
+    return [o["Key"] for p in pages for o in p.get("Contents", [])]
+
+
+def _indexes(s3, bucket: str, prefix: str) -> dict[str, dict[str, list[int]]]:
+    """Pack key -> its index's bodies, for every pack index under `prefix`."""
+    return {k[:-4]: json.loads(s3.get_object(Bucket=bucket, Key=k)["Body"].read())["bodies"]
+            for k in _keys(s3, bucket, prefix) if k.endswith(".idx")}
+
+
+def _find_packed(s3, bucket: str, prefix: str, digest: str) -> tuple[str, int]:
+    """(pack key, offset) of the body with `digest`."""
+    h = digest.partition(":")[2]
+    return next((k, b[h][0]) for k, b in _indexes(s3, bucket, prefix).items() if h in b)
 
 
 def test_killed_push_resumes_without_resending_what_landed(tmp_path, s3_env):
@@ -259,22 +273,29 @@ def test_killed_push_resumes_without_resending_what_landed(tmp_path, s3_env):
     s3 = boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], region_name="us-east-1")
     store, key = _parts_store(tmp_path / "a", "A", n_parts=4, n_files=60)
     url = f"s3://{bucket}/team"
-    proc = _push_cmd(store, url, "--jobs", "2")
+    total = 4 * 60 + 2  # distinct bodies: chunks, stats.json, the shared same.txt
+    # Packs of 2 bodies, so the push makes as many requests as with one object per body.
+    proc = _push_cmd(store, url, "--jobs", "2", PIPELINE_REMOTE_PACK_FILES="2")
     deadline = time.monotonic() + 60
-    while _bodies(s3, bucket, "team/files/p/") < 30 and proc.poll() is None:
+
+    def indexes() -> int:
+        return sum(k.endswith(".idx") for k in _keys(s3, bucket, "team/packs/p/"))
+    while indexes() < 15 and proc.poll() is None:
         assert time.monotonic() < deadline, "push made no progress"
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
     assert proc.returncode == -signal.SIGKILL, "push finished before it could be killed"
-    landed, settled = -1, _bodies(s3, bucket, "team/files/p/")
+    landed, settled = -1, indexes()
     while landed != settled:  # a request in flight at the kill may still land
         time.sleep(0.3)
-        landed, settled = settled, _bodies(s3, bucket, "team/files/p/")
-    assert 30 <= landed < 4 * 60 + 2
-    assert _bodies(s3, bucket, "team/objects/") == 0  # the manifest goes last
-    out, err = _push_cmd(store, url, "--json").communicate()
-    assert json.loads(out)["files"] == 4 * 60 + 2 - landed, err
+        landed, settled = settled, indexes()
+    landed = sum(len(b) for b in _indexes(s3, bucket, "team/packs/p/").values())
+    assert 30 <= landed < total
+    assert _keys(s3, bucket, "team/objects/") == []  # the manifest goes last
+    out, err = _push_cmd(store, url, "--json", PIPELINE_REMOTE_PACK_FILES="2").communicate()
+    assert json.loads(out)["files"] == total - landed, err
+    assert sum(len(b) for b in _indexes(s3, bucket, "team/packs/p/").values()) == total
     fresh = Store(tmp_path / "fresh")
     Remote(url).pull(fresh, "p", key)
     assert fresh.verify()["ok"] and fresh.manifest("p", key) == store.manifest("p", key)

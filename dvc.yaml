@@ -22,6 +22,7 @@ stages:
     - stages/kradar/reader.py
     - stages/kradar/scene.py
     - stages/kradar/simulator.py
+    - stages/kradar/weather.py
     - stages/simulate.py
     outs:
     - .pipeline/refs/simulate.json:
@@ -135,6 +136,7 @@ stages:
     - stages/kradar/camera_corpus.py
     - stages/kradar/geometry.py
     - stages/kradar/scene.py
+    - stages/kradar/weather.py
     - stages/lm_prior.py
     - stages/training/__init__.py
     - stages/training/schedule.py
@@ -175,6 +177,7 @@ stages:
     - stages/kradar/camera_corpus.py
     - stages/kradar/geometry.py
     - stages/kradar/scene.py
+    - stages/kradar/weather.py
     - stages/siglip_prior.py
     - stages/training/__init__.py
     - stages/training/precision.py

@@ -15,6 +15,7 @@ simulate:
   frame_stride: 5         # keep every 5th 10 Hz frame: 40 frames span a 20 s drive
   extra_frames_per_sequence: null  # frames of each extra train sequence (null: as above)
   sequences: null         # null: the paper's 19 (Table II) + 48 train, 6 val, 8 test extras
+  scenes: {}              # extra sequences re-driving a route: {id: {route, weather, severity}}
   seed: 0
   label_version: v1.0     # v1.0 | v1.0-short | v1.1 | v2.0 | v2.0-oneline | v2.1
   workers: 2              # processes (one sequence each); the files do not depend on it
@@ -172,6 +173,7 @@ decode:
   swap_test: true         # decode again with the radar input replaced by zeros and by noise
   seed: 0
   precision: float32      # bf16 autocast decodes this small LM 0.71x as fast (decision 0201)
+  splits: [val, test]     # captioned; both, so -s score.split=val reruns only score
 
 score:
   predictions: null       # a predictions JSONL to score instead of decode's output

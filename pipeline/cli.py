@@ -373,6 +373,70 @@ def table(
 
 @app.command()
 @_errors
+def sweep(
+    weather: Annotated[str, typer.Option(
+        "--weather", help="The weather swept: fog (levels = visibility in metres, lower is "
+                          "denser; the paper's fog is 50 m) or snow (levels = snowfall rate in "
+                          "mm/h water equivalent; light snow 1.2, heavy snow 4).")] = "fog",
+    levels: Annotated[str, typer.Option(
+        "--levels", help="Comma-separated severities in the weather's unit, e.g. "
+                         "--levels 2000,500,200,100,50 (fog, m) or 0.5,1,2,4,8 (snow, mm/h). "
+                         "Each level is new test sequences; a level computed before is cached, "
+                         "so adding one computes only it.")] = "2000,500,200,100,50",
+    routes: Annotated[Optional[str], typer.Option(
+        "--routes", help="Comma-separated test sequences re-driven at every level (their road, "
+                         "light and traffic; default: the test split's fog / light-snow "
+                         "sequences). Train/val sequences are refused.")] = None,
+    camera: Annotated[bool, typer.Option(
+        "--camera/--no-camera", help="Also sweep the camera baseline (the `camera` variant of "
+                                     "`pipeline table`), if trained in the store.")] = True,
+    out: Annotated[Path, typer.Option(help="Directory for sweep.json and "
+                                           "sweep_<weather>.png.")] = Path("."),
+    config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Evaluate the trained models on fresh simulated test sequences at each severity level of a
+    weather, running no training stage: new simulate/ingest/project/captions partitions, then
+    decode and score per level, through the ordinary store (decision 0210). A model not trained
+    in the store (for the config in force) is skipped with the command that trains it; with no
+    trained model at all the sweep fails. Writes sweep.json and a degradation plot (F1 and
+    hallucination vs severity with sequence-level CIs, the radar's F1 slope per decade)."""
+    from .sweep import FAMILIES, SweepRequest, parse_levels, sweep as do_sweep, write
+
+    if weather not in FAMILIES:
+        raise PipelineError(f"--weather: {weather!r} is not swept (choose: {', '.join(FAMILIES)})")
+    try:
+        route_ids = [int(r) for r in routes.split(",") if r.strip()] if routes else None
+    except ValueError:
+        raise PipelineError(f"--routes: expected comma-separated sequence ids, got {routes!r}") from None
+    req = SweepRequest(weather, parse_levels(levels, weather), config=config, sets=set_ or [],
+                       store=_store(store), routes=route_ids, camera=camera,
+                       echo=lambda line: print(line, file=sys.stderr, flush=True))
+    result = do_sweep(req)
+    written = write(result, out)
+    if json_:
+        print(json.dumps({"out": [str(p) for p in written], "stages_ran": result["stages_ran"],
+                          "training_stages_ran": result["training_stages_ran"],
+                          "models": {n: m.get("state") for n, m in result["models"].items()}}))
+        return
+    for name, m in result["models"].items():
+        if m.get("state") != "present":
+            print(f"{name}: skipped ({m.get('reason')}); `{m.get('command')}`")
+            continue
+        cells = ", ".join(f"{r['level']:g}: {r['f1']:.3f}" if r["f1"] is not None else
+                          f"{r['level']:g}: n/a" for r in m["levels"])
+        s = m["slope"]
+        ci = s.get("ci") or [None, None]
+        slope = "n/a" if s["value"] is None else (
+            f"{s['value']:+.3f}" + ("" if ci[0] is None else f" [{ci[0]:+.3f}, {ci[1]:+.3f}]"))
+        print(f"{name}: F1 by level {cells}; slope {slope} F1 per decade of severity")
+    print(f"stages ran: {result['stages_ran'] or 'none'}; training stages ran: "
+          f"{len(result['training_stages_ran'])}")
+    print("\n".join(f"wrote {p}" for p in written))
+
+
+@app.command()
+@_errors
 def simulate(
     out_dir: Annotated[Path, typer.Argument(help="Where to write the K-RADAR-format tree.")],
     geometry: Annotated[str, typer.Option(help="Tesseract geometry: full | demo | test.")] = "demo",

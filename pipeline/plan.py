@@ -53,14 +53,16 @@ def recipe_section(section: Any, where: str, per_sequence: bool = False) -> Any:
     """A section's JSON value for the recipe: `ContentFile` values become their file's digest,
     so moving a file changes nothing and editing it changes the key. Fields marked
     `location` (where data lives, e.g. `ingest.roots`) are in no key; fields marked `sequences`
-    (which sequences, e.g. `ingest.split`) are not in a per-sequence key."""
+    (which sequences, e.g. `ingest.split`) are not in a per-sequence key, nor are fields
+    marked `per_sequence` (sequence -> entry, e.g. `simulate.scenes`): `sequence_entries`
+    gives a sequence its own entry."""
     from pydantic import BaseModel
 
     data = section.model_dump(mode="json")
     for name, info in type(section).model_fields.items():
         value = getattr(section, name)
         mark = _marker(info)
-        if mark == "location" or (per_sequence and mark == "sequences"):
+        if mark == "location" or (per_sequence and mark in ("sequences", "per_sequence")):
             data.pop(name, None)
         elif isinstance(value, BaseModel):
             data[name] = recipe_section(value, f"{where}.{name}")
@@ -71,6 +73,20 @@ def recipe_section(section: Any, where: str, per_sequence: bool = False) -> Any:
                 raise ConfigError(f"config key '{where}.{name}': cannot read {value}: "
                                   f"{e.strerror or e}") from None
     return data
+
+
+def sequence_entries(section: Any, seq: int) -> dict[str, Any]:
+    """The fields marked `per_sequence` (a mapping sequence -> entry) that have an entry for
+    `seq`, each as {seq: entry}: all that a sequence's key holds of them, so adding an entry
+    for one sequence changes no other sequence's key."""
+    out: dict[str, Any] = {}
+    for name, info in type(section).model_fields.items():
+        if _marker(info) == "per_sequence":
+            entry = (getattr(section, name) or {}).get(seq)
+            if entry is not None:
+                dumped = entry.model_dump(mode="json") if hasattr(entry, "model_dump") else entry
+                out[name] = {str(seq): dumped}
+    return out
 
 
 def enabled_stages(cfg: Any, table: StageTable) -> dict[str, tuple[str, ...]]:
@@ -124,7 +140,9 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
                           for s in spec.sections}
             data = spec.data(cfg, data_cache) if spec.data is not None else None
             for seq, split in _sequences(cfg, table, spec).items():
-                r = {"stage": name, "code": code, "config": seq_config, "sequence": seq,
+                own = {s: sequence_entries(getattr(cfg, s), seq) for s in spec.sections}
+                config = {s: {**c, **own[s]} if own[s] else c for s, c in seq_config.items()}
+                r = {"stage": name, "code": code, "config": config, "sequence": seq,
                      "inputs": {**whole, **{i: plans[i].sequences.get(seq) for i in by_seq}},
                      "schema_version": SCHEMA_VERSION}
                 if spec.sequences is None:  # its sequences are the split config's: it sees the split

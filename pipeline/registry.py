@@ -150,7 +150,7 @@ STAGES: tuple[StageSpec, ...] = (
               reads=_splits(*TRAIN_VAL)),
     StageSpec("decode", "stages.decode",
               _with_lm_prior("ingest", "project", "captions", "align", "finetune"),
-              extra_sections=("vlm",), reads=_splits("val", "test")),  # it captions both
+              extra_sections=("vlm",), reads=lambda cfg: tuple(cfg.decode.splits)),
     # The prior baseline is the modal train caption; the rest is the scored split (val or test).
     StageSpec("score", "stages.score", _score_inputs,
               reads=lambda cfg: ("train", cfg.score.split)),

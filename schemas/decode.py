@@ -1,6 +1,8 @@
 """`decode` stage: greedy generation on the test split, plus the swap test."""
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from .base import BatchSize, Outputs, Precision, Section, Seed
@@ -12,6 +14,10 @@ class DecodeConfig(Section):
     swap_test: bool = True   # also decode with radar tokens replaced by zeros and by noise
     seed: Seed = 0  # of the swap test's noise
     precision: Precision = "float32"  # demo LM decodes 0.71x as fast under bf16 (decision 0201)
+    # The splits captioned (and in decode's key): both, so `-s score.split=val` reruns only
+    # score; `pipeline sweep` captions only its test sequences (decision 0210).
+    splits: list[Literal["val", "test"]] = Field(default_factory=lambda: ["val", "test"],
+                                                 min_length=1, max_length=2)
 
 
 class DecodeOutputs(Outputs):
@@ -21,3 +27,4 @@ class DecodeOutputs(Outputs):
     token_norm_projector: float = 0.0   # mean L2 norm of the projected radar tokens (test split)
     token_norm_embedding: float = 0.0   # mean L2 norm of the VLM's input-embedding rows
     files: list[str] = []
+    splits: list[str] = ["val", "test"]  # the splits captioned

@@ -31,9 +31,10 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
     caps = inputs["captions"]
     fmt = caption_format(caps)
     records = read_captions(caps.file("captions.jsonl"), fmt)
-    held = split(records, "val") + split(records, "test")
+    held = [r for s in dict.fromkeys(cfg.splits) for r in split(records, s)]
     if not held:
-        raise ValueError(f"{caps.file('captions.jsonl')}: no val- or test-split captions")
+        raise ValueError(f"{caps.file('captions.jsonl')}: no captions of the split(s) "
+                         f"{cfg.splits} (decode.splits)")
     frame_ids = [r["frame_id"] for r in held]
     # A val/test frame whose sensor input could not be read is not encoded: its prediction is
     # empty and says why (`no_input`), so score counts it as a frame without radar (decision 0160).
@@ -69,7 +70,7 @@ def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: P
     emb = captioner.lm.get_input_embeddings().weight
     norms["token_norm_embedding"] = float(emb.detach().float().norm(dim=-1).mean())
     return {"format": fmt, "n_frames": len(frame_ids), "no_input_frames": len(masked), **norms,
-            "files": sorted(runs)}
+            "files": sorted(runs), "splits": list(dict.fromkeys(cfg.splits))}
 
 
 def write_predictions(path: Path, frame_ids: list[str], texts: Mapping[str, str],

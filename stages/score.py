@@ -185,6 +185,10 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     if fmt not in ("prose", "json"):
         raise InputError(f"unknown caption format {fmt!r} (decode/captions manifest)")
     top_k = int(cap_art.outputs.get("top_k", 4))
+    if decode is not None and cfg.split not in decode.outputs.get("splits", ["val", "test"]):
+        raise InputError(f"decode captioned only {decode.outputs['splits']} (decode.splits), "
+                         f"not score.split={cfg.split!r}: add it, e.g. "
+                         f"-s 'decode.splits=[val,test]'")
     pred_path = Path(cfg.predictions) if cfg.predictions else decode.file("predictions.jsonl")
     frames = [c for c in captions if c["split"] == cfg.split]  # captions order: deterministic
     if not frames:

@@ -5,6 +5,8 @@ is a K-RADAR root (`parts/<seq>/info_label/...`) that `ingest` with `source: sim
 would read a real one. A sequence draws only from its own seed, so its key and files do not
 depend on the other sequences: simulating one more sequence writes only that one. Pending
 sequences are simulated in `workers` parallel processes, each committed as it finishes.
+A `simulate.scenes` entry (route, weather, severity) is one more sequence; only its own entry is
+in its key, so a new scene simulates only itself (`pipeline sweep`; decision 0210).
 """
 from __future__ import annotations
 
@@ -19,15 +21,17 @@ def partitions(cfg: SimulateConfig, inputs: Mapping) -> dict[str, str]:
 
 
 def _job(cfg: SimulateConfig, name: str, out: Path) -> tuple:
+    scene = cfg.scenes.get(int(name))
     return (out, cfg.geometry, int(name), cfg.frames_per_sequence, cfg.seed, cfg.label_version,
-            cfg.frame_stride, cfg.extra_frames_per_sequence)
+            cfg.frame_stride, cfg.extra_frames_per_sequence,
+            None if scene is None else scene.model_dump(mode="json"))
 
 
-def _simulate(out, geometry, seq, frames, seed, label_version, stride, extra) -> dict:
+def _simulate(out, geometry, seq, frames, seed, label_version, stride, extra, scene) -> dict:
     from stages.kradar.simulator import simulate_sequence
 
     return simulate_sequence(out, geometry, seq, frames, seed, label_version=label_version,
-                             frame_stride=stride, extra_frames=extra)
+                             frame_stride=stride, extra_frames=extra, scene=scene)
 
 
 def run_partition(cfg: SimulateConfig, inputs: Mapping, name: str, out: Path,

@@ -4,7 +4,8 @@ road, roadside structures and the labelled objects, then weather and light.
 * geometry: K-RADAR front intrinsics scaled to the eye size; camera at the radar, 1.4 m above
   the ground, looking along +x; objects are their projected boxes, painted far to near;
 * fog and haze: Koschmieder, I = J t + A (1 - t), t = exp(-beta d); the fog sequence uses
-  beta = 0.06 / m (visibility 50 m), so the camera collapses while the radar does not;
+  beta = 0.06 / m (visibility 50 m), so the camera collapses while the radar does not; a
+  sequence with a severity gets beta = 2.996 / visibility (stages/kradar/weather.py);
 * snow / rain: streaks and flakes, lowered contrast; night: low gain, sensor noise, lights.
 The stereo PNG is two eyes side by side; the right eye is a shifted copy.
 """
@@ -17,27 +18,24 @@ from pathlib import Path
 import numpy as np
 
 from .geometry import Geometry
+from . import weather
 from .scene import GROUND_Z, ROADS, Conditions
 
 CAM_Z = 0.8  # camera height in the radar frame (ground is at GROUND_Z)
 
-# weather -> (Koschmieder beta 1/m, airlight grey level, streaks per megapixel, contrast)
-WEATHER_CAMERA = {"normal": (0.0005, 0.85, 0, 1.0), "overcast": (0.002, 0.75, 0, 0.9),
-                  "fog": (0.06, 0.80, 0, 1.0), "rain": (0.008, 0.6, 900, 0.8),
-                  "sleet": (0.012, 0.7, 1500, 0.75), "lightsnow": (0.01, 0.85, 1200, 0.8),
-                  "heavysnow": (0.02, 0.85, 4000, 0.6)}
 CLASS_COLOURS = {"Sedan": (0.55, 0.1, 0.1), "Bus or Truck": (0.85, 0.7, 0.1),
                  "Motorcycle": (0.1, 0.1, 0.6), "Bicycle": (0.1, 0.6, 0.2),
                  "Bicycle Group": (0.1, 0.45, 0.3), "Pedestrian": (0.8, 0.35, 0.6),
                  "Pedestrian Group": (0.6, 0.25, 0.7)}
 
 
-def render(geo: Geometry, objects: list[dict], cond: Conditions,
-           rng: np.random.Generator) -> np.ndarray:
-    """The stereo pair (H, 2W, 3) uint8 for `objects` (radar frame truth dicts)."""
+def render(geo: Geometry, objects: list[dict], cond: Conditions, rng: np.random.Generator,
+           weather_rng: np.random.Generator | None = None) -> np.ndarray:
+    """The stereo pair (H, 2W, 3) uint8 for `objects` (radar frame truth dicts). Streaks and
+    flakes draw from `weather_rng` (default `rng`), whose draw count depends on the weather."""
     w, h = geo.cam_width, geo.cam_height
     fx, fy, cx, cy = geo.intrinsics
-    beta, airlight, streaks, contrast = WEATHER_CAMERA[cond.weather]
+    beta, airlight, streaks, contrast = weather.camera(cond.weather, cond.severity)
     background, background_depth = _background(geo, cond.road)
     img, depth = background.copy(), background_depth.copy()
     # objects: projected boxes, far to near so near ones occlude
@@ -57,7 +55,8 @@ def render(geo: Geometry, objects: list[dict], cond: Conditions,
     if cond.time == "night":
         img = _night(img, objects, fx, fy, cx, cy, rng)
     if streaks:
-        _streaks(img, streaks * w * h // 1_000_000, cond.weather, rng)
+        _streaks(img, streaks * w * h // 1_000_000, cond.weather,
+                 rng if weather_rng is None else weather_rng)
     sigma = 0.006 if cond.time == "day" else 0.02
     img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sigma)
     left = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)

@@ -8,7 +8,8 @@ in the paper's Table II.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -98,6 +99,10 @@ class Conditions:
     time: str
     weather: str
     objects_per_frame: float
+    # In the weather's unit (weather.py: fog visibility m, snow mm/h); None: the named weather.
+    severity: float | None = None
+    # The sequence whose road, light, density and traffic this one re-drives (None: its own).
+    route: int | None = None
 
 
 ROAD_TYPES = ("urban", "highway", "alleyway", "university", "mountain")
@@ -129,9 +134,15 @@ DEMO_VAL_SEQUENCES: dict[int, tuple[str, str, str, float]] = {
 TRAIN_WEATHERS = ("normal", "overcast", "rain", "sleet", "heavysnow")
 
 
-def conditions(seq: int, seed: int) -> Conditions:
+def conditions(seq: int, seed: int, scene: Mapping | None = None) -> Conditions:
     """Table II for the paper's sequences, the tables above for the demo's val/test extras;
-    other ids get seeded conditions in training weathers (decision 0024)."""
+    other ids get seeded conditions in training weathers (decision 0024). A `scene`
+    (`simulate.scenes`: route, weather, severity) re-drives its route's road, light and
+    traffic in that weather (decision 0210)."""
+    if scene is not None:
+        base = conditions(int(scene["route"]), seed)
+        return replace(base, seq=seq, weather=scene["weather"], severity=scene.get("severity"),
+                       route=base.seq)
     fixed = PAPER_SEQUENCES.get(seq) or DEMO_TEST_SEQUENCES.get(seq) or DEMO_VAL_SEQUENCES.get(seq)
     if fixed:
         return Conditions(seq, *fixed)

@@ -9,7 +9,7 @@ Radar model, per frame, on the (Doppler, range, elevation, azimuth) grid:
 * power = K * sigma * G(angle) / R^4, with a Swerling I (exponential) draw per object per frame;
 * Doppler = radial velocity relative to the moving ego vehicle, wrapped into the +-1.93 span;
 * receiver noise: exponential power per cell; weather = radome loss + path loss + raised floor +
-  near-range clutter (falling snow, rain, spray);
+  near-range clutter (falling snow, rain, spray), by named weather or by severity (weather.py);
 * values are float32 numbers stored as float64, ~1e12-1e16, like real K-RADAR.
 Deterministic: sequence `seq` draws only from `default_rng([seed, seq])`, so adding a sequence
 changes no other sequence's files.
@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from ..common.progress import track
-from . import camera
+from . import camera, weather
 from schemas.ingest import DEMO_EXTRA_TEST, DEMO_EXTRA_TRAIN, DEMO_EXTRA_VAL
 
 from .geometry import Geometry
@@ -39,12 +40,6 @@ NOISE_MEAN = 3e12               # linear receiver-noise power per cell (~125 dB)
 K_RADAR = 3.16e9 * NOISE_MEAN   # sedan (10 m^2) at 100 m -> ~25 dB above the noise
 RESOLUTION = {"doppler": 0.0604, "range": 0.4629, "elevation": 3.0, "azimuth": 2.0}
 SUPPORT = 3.0                   # half-width of a response in resolution cells (> 3rd null)
-
-# weather -> (radome loss dB, one-way path loss dB/km, noise-floor factor, near clutter / frame)
-WEATHER_RADAR = {"normal": (0.0, 0.0, 1.0, 0), "overcast": (0.0, 0.0, 1.0, 0),
-                 "fog": (0.5, 1.6, 1.1, 0), "rain": (3.0, 5.9, 1.6, 150),
-                 "sleet": (5.0, 4.0, 2.0, 200), "lightsnow": (3.0, 1.0, 1.5, 150),
-                 "heavysnow": (8.0, 2.0, 2.5, 400)}
 
 # Devkit calibration fallback (kradar-format.md §5); each sequence jitters around it.
 CALIB_DX, CALIB_DY = -2.54, 0.3
@@ -93,17 +88,18 @@ def simulate_tree(out_dir: Path, geometry: str, sequences: list[int] | None,
 def simulate_sequence(path: Path, geometry: str, seq: int, frames_per_sequence: int, seed: int,
                       *, label_version: str = "v1.0", dz: float = DEFAULT_DZ_M,
                       png_level: int = 1, frame_stride: int = 1,
-                      extra_frames: int | None = None) -> dict:
+                      extra_frames: int | None = None, scene: Mapping | None = None) -> dict:
     """Write one sequence at `path` (its folder: `path/info_label/...`) with its frames' truth in
     `path/_sim_truth.jsonl`; the same files as `simulate_tree` writes for it (`simulate`'s
-    partitions: one per sequence, so a new sequence leaves the others' files alone)."""
+    partitions: one per sequence, so a new sequence leaves the others' files alone). `scene`
+    (`simulate.scenes`: route, weather, severity) re-drives another sequence's route."""
     geo = get_geometry(geometry)
     n = frames_per_sequence if seq in PAPER_SEQUENCES or extra_frames is None else extra_frames
     if n < 1 or frame_stride < 1:
         raise ValueError("frames_per_sequence, extra_frames and frame_stride must be >= 1")
     path = Path(path)
-    truth = _simulate_sequence(path, geo, conditions(seq, seed), n, seed, label_version, dz,
-                               png_level, frame_stride)
+    truth = _simulate_sequence(path, geo, conditions(seq, seed, scene), n, seed, label_version,
+                               dz, png_level, frame_stride)
     _write_text(path / TRUTH_FILE, "".join(json.dumps(t) + "\n" for t in truth))
     return {"seq": seq, "n_frames": len(truth), "geometry": geo.name}
 
@@ -111,7 +107,10 @@ def simulate_sequence(path: Path, geometry: str, seq: int, frames_per_sequence: 
 def _simulate_sequence(path: Path, geo: Geometry, cond: Conditions, n_frames: int, seed: int,
                        label_version: str, dz: float, png_level: int,
                        frame_stride: int = 1) -> list[dict]:
-    rng = np.random.default_rng([seed, cond.seq])
+    # A re-driven route (`Conditions.route`) draws its traffic from the route's stream and its
+    # weather noise from its own, so every severity of a route has the same objects.
+    rng = np.random.default_rng([seed, cond.seq if cond.route is None else cond.route])
+    weather_rng = None if cond.route is None else np.random.default_rng([seed, cond.seq, 13])
     for sub in ("radar_tesseract", "cam-front", "info_label", "info_calib", "time_info"):
         (path / sub).mkdir(parents=True, exist_ok=True)
     _write_text(path / "description.txt", f"{cond.road},{cond.time},{cond.weather}")
@@ -133,10 +132,10 @@ def _simulate_sequence(path: Path, geo: Geometry, cond: Conditions, n_frames: in
                "cam-lrr": f"{r:05d}"}
         stamp = f"{t0 + t * frame_stride * DT_S:.9f}"
         objects = [tr.truth() for tr in traffic.tracks]
-        tensor = render_radar(geo, traffic, cond, rng)  # (A, E, R, D) C-order
+        tensor = render_radar(geo, traffic, cond, rng, weather_rng)  # (A, E, R, D) C-order
         write_arrdrea(path / "radar_tesseract" / f"tesseract_{idx['tesseract']}.mat",
                       tensor.astype(np.float64).transpose(3, 2, 1, 0))
-        image = camera.render(geo, objects, cond, rng)
+        image = camera.render(geo, objects, cond, rng, weather_rng)
         camera.write_png(path / "cam-front" / f"cam-front_{idx['cam-front']}.png", image,
                          png_level)
         lidar = [{**o, "x": o["x"] - dx, "y": o["y"] - dy, "z": o["z"] - dz} for o in objects]
@@ -152,11 +151,12 @@ def _simulate_sequence(path: Path, geo: Geometry, cond: Conditions, n_frames: in
     return truth
 
 
-def render_radar(geo: Geometry, traffic: Traffic, cond: Conditions,
-                 rng: np.random.Generator) -> np.ndarray:
+def render_radar(geo: Geometry, traffic: Traffic, cond: Conditions, rng: np.random.Generator,
+                 weather_rng: np.random.Generator | None = None) -> np.ndarray:
     """One tesseract as a float32 C-order (azimuth, elevation, range, Doppler) array, i.e. the
-    byte order of MATLAB's column-major (Doppler, range, elevation, azimuth)."""
-    radome_db, path_db_km, floor, n_flakes = WEATHER_RADAR[cond.weather]
+    byte order of MATLAB's column-major (Doppler, range, elevation, azimuth). Near-range
+    clutter draws from `weather_rng` (default `rng`): its count depends on the weather."""
+    radome_db, path_db_km, floor, n_flakes = weather.radar(cond.weather, cond.severity)
     shape = (geo.n_azimuth, geo.n_elevation, geo.n_range, geo.n_doppler)
     tensor = rng.standard_exponential(shape, dtype=np.float32)
     tensor *= np.float32(NOISE_MEAN * floor)
@@ -178,7 +178,8 @@ def render_radar(geo: Geometry, traffic: Traffic, cond: Conditions,
     if len(pos):
         _add_point_targets(tensor, geo, pos, vel, rcs, radome_db, path_db_km)
     if n_flakes:
-        _add_near_clutter(tensor, geo, n_flakes * geo.n_azimuth // 107 + 10, ego_v[0], rng)
+        _add_near_clutter(tensor, geo, n_flakes * geo.n_azimuth // 107 + 10, ego_v[0],
+                          rng if weather_rng is None else weather_rng)
     return tensor
 
 

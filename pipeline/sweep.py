@@ -210,7 +210,6 @@ def sweep(req: SweepRequest) -> dict[str, Any]:
 
     from .plan import ancestors, enabled_stages, plan
     from .registry import load_table
-    from .runner import Runner
 
     req.table = req.table or load_table()
     table = req.table
@@ -274,26 +273,17 @@ def sweep(req: SweepRequest) -> dict[str, Any]:
                             + "`")
 
     ran: dict[str, int] = {}
-    for name, rows in planned.items():
-        levels = []
-        for level, sets, ids, cfg, plans, needed in rows:
-            score_key = plans["score"].key
-            to_run = [n for n in needed if runnable(table, cfg, n)]
-            fresh = req.store.has("score", score_key)
-            req.echo(f"sweep: {name} {req.weather} {level:g}: "
-                     f"{'cached' if fresh else 'computing'} ({len(ids)} sequences)")
-            runner = Runner(req.store, cfg, table, plans, echo=req.echo)
-            runner.run(to_run, needed)
-            actions = {r.name: r.action for r in runner.results}
-            for r in runner.results:
-                if r.action == "ran":
-                    ran[r.name] = ran.get(r.name, 0) + 1
-            art = req.store.load("score", score_key)
-            scores = json.loads(art.file("scores.json").read_text(encoding="utf-8"))
-            stats = art.file("frame_stats.npz")
-            levels.append(LevelResult(level, scene_weather(req.weather, level), ids, score_key,
-                                      actions, scores, stats if stats.is_file() else None))
-        out_models[name].update(state="present", **_summarise(req, base, levels, routes))
+    refs = {n: req.store.read_ref(n) for n in table.names}
+    try:
+        _run_levels(req, base, planned, routes, out_models, ran)
+    finally:
+        # The refs stay as the run the models came from left them, so `status` and `gc` keep
+        # seeing that run (a level is an evaluation, recomputed from the store if collected).
+        for n, ref in refs.items():
+            now = req.store.read_ref(n)
+            if ref and (not now or now.get("key") != ref.get("key")):
+                req.store.write_ref(n, ref["key"], ref.get("recipe", {}),
+                                    ref.get("code_modules", {}), ref.get("n_partitions"))
     training = sorted(n for n in ran if not runnable(table, base, n))
     from stages.kradar.weather import NAMED_SEVERITY
 
@@ -314,6 +304,35 @@ def sweep(req: SweepRequest) -> dict[str, Any]:
         "stages_ran": ran, "training_stages_ran": training,
         "base_keys": {n: k[:12] for n, k in base_keys.items()},
     }
+
+
+def _run_levels(req: SweepRequest, base: Any, planned: dict[str, list], routes: Sequence[int],
+                out_models: dict[str, dict[str, Any]], ran: dict[str, int]) -> None:
+    """Each planned (model, level) through the ordinary runner, allowed to run only the
+    sweep's stages (`runnable`); fills `out_models` and counts the stages that ran."""
+    from .runner import Runner
+
+    table = req.table
+    for name, rows in planned.items():
+        levels = []
+        for level, sets, ids, cfg, plans, needed in rows:
+            score_key = plans["score"].key
+            to_run = [n for n in needed if runnable(table, cfg, n)]
+            fresh = req.store.has("score", score_key)
+            req.echo(f"sweep: {name} {req.weather} {level:g}: "
+                     f"{'cached' if fresh else 'computing'} ({len(ids)} sequences)")
+            runner = Runner(req.store, cfg, table, plans, echo=req.echo)
+            runner.run(to_run, needed)
+            actions = {r.name: r.action for r in runner.results}
+            for r in runner.results:
+                if r.action == "ran":
+                    ran[r.name] = ran.get(r.name, 0) + 1
+            art = req.store.load("score", score_key)
+            scores = json.loads(art.file("scores.json").read_text(encoding="utf-8"))
+            stats = art.file("frame_stats.npz")
+            levels.append(LevelResult(level, scene_weather(req.weather, level), ids, score_key,
+                                      actions, scores, stats if stats.is_file() else None))
+        out_models[name].update(state="present", **_summarise(req, base, levels, routes))
 
 
 def _named_condition(req: SweepRequest, cfg: Any, score_key: str | None) -> dict | None:

@@ -247,7 +247,11 @@ def test_sweep_after_a_run_trains_nothing_and_adds_only_new_levels(built_test_st
                                     "decode": 1, "score": 1}
     levels = json.loads((out / "sweep.json").read_text())["models"]["radar"]["levels"]
     assert [r["score_key"] for r in levels[:2]] == [r["score_key"] for r in radar["levels"]]
-    # ...and the run the models came from is still entirely cached.
+    # The refs still name the run the models came from (status and gc keep seeing it)...
+    built = {s["name"]: s["key"] for s in built_test_store.summary["stages"]}
+    for name in ("ingest", "decode", "score"):
+        assert json.loads((store / "refs" / f"{name}.json").read_text())["key"] == built[name]
+    # ...and that run is still entirely cached.
     proc = pipeline("run", "-c", "test", "--until", "score", "--json", store=store)
     assert {s["action"] for s in json.loads(proc.stdout)["stages"]} == {"cached"}
 

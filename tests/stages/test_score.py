@@ -161,6 +161,20 @@ def test_score_val_split_same_report(fixture, tmp_path):
     assert "Split: **val**" in (tmp_path / "report.md").read_text()
 
 
+def test_score_refuses_a_split_decode_did_not_caption(fixture, tmp_path):
+    """`decode.splits=[test]` (pipeline sweep) captions no val frame: scoring val must say so,
+    not score every val frame as an empty prediction."""
+    from dataclasses import replace
+
+    root, inputs = fixture
+    dec = inputs["decode"]
+    test_only = replace(dec, manifest={**dec.manifest,
+                                       "outputs": {**dec.outputs, "splits": ["test"]}})
+    with pytest.raises(InputError, match=r"decode.splits.*score.split='val'"):
+        score.run(ScoreConfig(split="val", bootstrap=0), {**inputs, "decode": test_only},
+                  tmp_path, root / "scratch")
+
+
 def test_score_user_predictions_file_scores_the_split(fixture, tmp_path):
     """A file with half the test frames scores every test frame; the rest count as missing."""
     root, inputs = fixture

@@ -513,6 +513,9 @@ def plot(result: dict[str, Any], path: Path) -> None:
         ax.set_ylabel(title)
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
+    if not any(r.get("hallucination") is not None for m in present.values() for r in m["levels"]):
+        axes[1].text(0.5, 0.5, "undefined: no model predicted any object", ha="center",
+                     transform=axes[1].transAxes, color="grey")
     axes[0].legend(fontsize=7, loc="lower left")
     radar = next((m for n, m in present.items() if n in ("radar", "vlm")), None)
     slope = f" — radar F1 slope {_fmt_slope(radar['slope'])}" if radar else ""

@@ -122,10 +122,13 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   eos_coef: 0.1
   eval_every: 2           # epochs between val losses; the best epoch's weights are kept
   checkpoint_every: 200
-  score_threshold: null   # null: the confidence with the best val caption F1
-  min_box_score: 0.01
   seed: 0
   nproc: 1
+
+detect_predict:           # the trained head on the val and test frames (a test edit reruns only this)
+  score_threshold: null   # null: the confidence with the best val caption F1
+  min_box_score: 0.01
+  batch_size: 64
 
 lm_prior:
   enabled: true

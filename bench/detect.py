@@ -1,7 +1,8 @@
 """The detection head's val figures and wall time for a few configurations (decision 0190).
 
-Runs `stages.detect.run` on the ingest / project / align artifacts a store's refs point to
-(after `pipeline run --until align`), once per configuration, and prints one JSON line each:
+Runs `stages.detect.run` (training) and `stages.detect_predict.run` on the ingest / project /
+align artifacts a store's refs point to (after `pipeline run --until align`), once per
+configuration, and prints one JSON line each:
 seconds, val loss, val caption F1, range and azimuth MAE on matched objects, val BEV AP. Only the
 val split decides; the test split is never looked at here.
 
@@ -15,7 +16,8 @@ frames of 5 x 64 x 27; tests/stages/detection/detect_fixture.py) over a fresh en
 output stride: its quality figures mean nothing, its wall time is the stage's at demo scale.
 
 Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
-seconds of the whole stage (features, training, prediction, threshold choice, val AP).
+seconds of both stages (features, training, prediction, threshold choice, val AP;
+`predict_seconds`: detect_predict's part).
 """
 from __future__ import annotations
 
@@ -78,8 +80,10 @@ def main() -> None:
     import yaml
 
     from schemas.captions import CaptionsConfig
+    from artifacts.view import Artifact
     from schemas.detect import DetectConfig
-    from stages import detect
+    from schemas.detect_predict import DetectPredictConfig
+    from stages import detect, detect_predict
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", type=Path, default=None)
@@ -101,20 +105,25 @@ def main() -> None:
     for extra in GRIDS[args.grid] if args.grid else [{}]:
         cfg = DetectConfig(**{**base, **extra})
         with tempfile.TemporaryDirectory() as tmp:
-            out, scratch = Path(tmp, "out"), Path(tmp, "scratch")
-            out.mkdir()
-            scratch.mkdir()
+            out, scratch, pout = Path(tmp, "out"), Path(tmp, "scratch"), Path(tmp, "pred")
+            for d in (out, scratch, pout):
+                d.mkdir()
             t0 = time.perf_counter()
             res = detect.run(cfg, arts, out, scratch, captions=CaptionsConfig())
-            seconds = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            head = Artifact("detect", "0" * 64, out, {"outputs": res})
+            pred = detect_predict.run(DetectPredictConfig(), {**arts, "detect": head}, pout,
+                                      scratch, captions=CaptionsConfig())
+            seconds, predict_s = time.perf_counter() - t0, time.perf_counter() - t1
+            res["metrics"].update(pred["metrics"])
             history = json.loads((scratch / "checkpoint.json").read_text())["history"]
         speeds = [h["steps_per_s"] for h in history if "steps_per_s" in h]
         row = {"config": {**base, **extra}, "synthetic": args.synthetic,
-               "seconds": round(seconds, 1),
+               "seconds": round(seconds, 1), "predict_seconds": round(predict_s, 1),
                "steps": res["steps"],
                "steps_per_s": round(sum(speeds) / len(speeds), 2) if speeds else None,
                "val_losses": [round(v, 3) for v in res["val_losses"]],
-               "best_epoch": res["best_epoch"], "threshold": res["score_threshold"],
+               "best_epoch": res["best_epoch"], "threshold": pred["score_threshold"],
                **{k: (round(v, 4) if isinstance(v, float) else v)
                   for k, v in res["metrics"].items() if k.startswith("val_")}}
         rows.append(row)

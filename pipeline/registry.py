@@ -92,7 +92,7 @@ def _ingest_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
 
 def _score_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
     return (("ingest", "project", "captions") + (() if cfg.score.predictions else ("decode",))
-            + (("detect",) if cfg.detect.enabled else ()))
+            + (("detect_predict",) if cfg.detect.enabled else ()))
 
 
 def _splits(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
@@ -141,10 +141,15 @@ STAGES: tuple[StageSpec, ...] = (
               reads=lambda cfg: tuple(cfg.teacher.splits)),
     StageSpec("align", "stages.align", _with_lm_prior("ingest", "project", "teacher"),
               extra_sections=("vlm",), reads=_splits(*TRAIN_VAL)),
-    # Trains on train, selects on val, predicts val and test (score reads the test frames).
+    # The set-prediction head: trains on train, selects its epoch on val; detect_predict
+    # predicts val (its threshold) and test, so a test edit reruns only the prediction.
     StageSpec("detect", "stages.detect", _always("ingest", "project", "align"),
               enabled=lambda cfg: cfg.detect.enabled, extra_sections=("captions",),
-              reads=_splits(*SPLITS)),
+              reads=_splits(*TRAIN_VAL)),
+    StageSpec("detect_predict", "stages.detect_predict",
+              _always("ingest", "project", "align", "detect"),
+              enabled=lambda cfg: cfg.detect.enabled, extra_sections=("captions",),
+              reads=_splits("val", "test")),
     StageSpec("finetune", "stages.finetune",
               _with_lm_prior("ingest", "project", "captions", "align"), extra_sections=("vlm",),
               reads=_splits(*TRAIN_VAL)),

@@ -10,6 +10,7 @@ from .base import Section
 from .captions import CaptionsConfig
 from .decode import DecodeConfig
 from .detect import DetectConfig
+from .detect_predict import DetectPredictConfig
 from .finetune import FinetuneConfig
 from .ingest import IngestConfig
 from .lm_prior import LmPriorConfig
@@ -32,6 +33,7 @@ class PipelineConfig(Section):
     teacher: TeacherConfig = Field(default_factory=TeacherConfig)
     align: AlignConfig = Field(default_factory=AlignConfig)
     detect: DetectConfig = Field(default_factory=DetectConfig)
+    detect_predict: DetectPredictConfig = Field(default_factory=DetectPredictConfig)
     lm_prior: LmPriorConfig = Field(default_factory=LmPriorConfig)
     finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
     decode: DecodeConfig = Field(default_factory=DecodeConfig)

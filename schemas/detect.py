@@ -1,4 +1,5 @@
-"""`detect` stage: a DETR-style set-prediction head on the Stage-1 radar encoder (issue 13)."""
+"""`detect` stage: trains a DETR-style set-prediction head on the Stage-1 radar encoder
+(issue 13); `detect_predict` (schemas/detect_predict.py) predicts with it."""
 from __future__ import annotations
 
 from typing import Annotated, Literal
@@ -40,8 +41,6 @@ class DetectConfig(Section):
     eos_coef: float = Field(0.1, gt=0, le=1)  # weight of the "no object" class in the loss
     eval_every: Epochs = 2               # epochs between val losses; the best epoch is kept
     checkpoint_every: Steps = 200        # steps; a killed run resumes from the last one
-    score_threshold: float | None = Field(None, ge=0, le=1)  # None: best caption F1 on val
-    min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
     seed: Seed = 0
     nproc: Procs = 1                     # > 1: data-parallel under torchrun (gloo on CPU)
 
@@ -50,9 +49,9 @@ class DetectOutputs(Outputs):
     format: str = "json"
     features: str
     n_memory_cells: list[int]
-    score_threshold: float
     best_epoch: int
     steps: int
     trainable_params: int
-    metrics: dict[str, float | None]   # val figures the choices were made on
+    metrics: dict[str, float | None]   # val_loss_best: the val figure the epoch was chosen on
     val_losses: list[float] = []
+

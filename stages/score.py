@@ -206,7 +206,7 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
     scores["split"] = cfg.split
     scores["ignored_lines"] = {"other_split": read.other_split, "unknown": read.unknown}
     scores["prior_definition"] = prior.as_json()
-    if "detect" in inputs:  # the set-prediction head on the same frames (issue 13)
+    if "detect_predict" in inputs:  # the set-prediction head on the same frames (issue 13)
         scores["head"] = _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art)
     if decode is not None:
         swap = _swap_test(decode, texts, gt, frames, stats, fmt, top_k, cfg)
@@ -243,16 +243,18 @@ def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Pa
 
 
 def _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art) -> dict:
-    """scores.json's `head`: caption metrics, paired differences and BEV AP of `detect`."""
+    """scores.json's `head`: caption metrics, paired differences and BEV AP of the head's
+    predictions (`detect_predict`)."""
     from stages.common.frames import read_frames
     from stages.detection.scoring import score_head
 
     objects = {r["frame_id"]: r.get("objects", []) for r in read_frames(inputs["ingest"])}
     prior_json = prior_caption(captions, "json",
                                json_count=bool(cap_art.outputs.get("json_count", True))).caption
-    probes = {k: v for k, v in inputs["detect"].outputs.get("metrics", {}).items()
+    predicted = inputs["detect_predict"]
+    probes = {k: v for k, v in predicted.outputs.get("metrics", {}).items()
               if k.startswith("probe_")}
-    return score_head(inputs["detect"].path, probes, captions, frames, objects, texts, fmt,
+    return score_head(predicted.path, probes, captions, frames, objects, texts, fmt,
                       prior_json, top_k, cfg.bootstrap, cfg.seed, cfg.ci_level)
 
 

@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ["simulate", "ingest", "project", "captions", "lm_prior", "siglip_prior", "teacher", "align",
-          "detect", "finetune", "decode", "score"]
+          "detect", "detect_predict", "finetune", "decode", "score"]
 
 
 def _pipeline(store: Path, *args: str) -> subprocess.CompletedProcess:
@@ -56,7 +56,7 @@ def test_second_run_is_all_cached_and_status_fresh(first_run):
 # -- keys that follow what a stage reads; data identity by content; portable artifacts ----------
 # (docs/store.md §1.3-1.4, decisions 0130-0131)
 
-TRAINING = ["lm_prior", "siglip_prior", "teacher", "align", "finetune"]
+TRAINING = ["lm_prior", "siglip_prior", "teacher", "align", "detect", "finetune"]
 
 
 def _actions(proc: subprocess.CompletedProcess) -> dict[str, dict]:
@@ -83,13 +83,15 @@ def test_a_new_test_sequence_runs_no_training_stage(first_run):
     for stage in TRAINING:
         assert explained[stage] == "fresh", (stage, explained[stage])
     assert "input ingest sequence 42: added" in explained["decode"]
+    assert "input ingest sequence 42: added" in explained["detect_predict"]
     args = [a for s in sets for a in ("-s", s)]
     ran = _actions(_pipeline(store, "run", "-c", "test", "--json", *args))
     for stage in TRAINING:
         assert ran[stage]["action"] == "cached", stage
     for stage in ("simulate", "ingest", "project"):  # only the new sequence's partition
         assert ran[stage]["partitions"] == {"ran": 1, "cached": 5, "restored": 0}, stage
-    assert ran["decode"]["action"] == ran["score"]["action"] == "ran"
+    assert ran["decode"]["action"] == ran["detect_predict"]["action"] == "ran"
+    assert ran["score"]["action"] == "ran"
     # The other sequences' files are the very same files (hard links of their partitions).
     for n, d in old_parts.items():
         assert sorted((f.name, f.stat().st_ino, f.stat().st_mtime_ns) for f in d.iterdir()) \
@@ -102,8 +104,9 @@ def test_dropping_a_test_sequence_leaves_training_fresh_but_a_train_edit_does_no
     assert all(dropped[s] == "fresh" for s in TRAINING), dropped
     assert "input ingest sequence 38: removed" in dropped["decode"]
     assert "input project sequence 38: removed" in dropped["score"]
+    assert "input project sequence 38: removed" in dropped["detect_predict"]
     train_edit = _explain(store, "ingest.split.train=[1]", "ingest.split.test=[2,18,38]")
-    for stage in ("align", "finetune", "lm_prior"):
+    for stage in ("align", "detect", "finetune", "lm_prior"):
         assert train_edit[stage] != "fresh", stage
     assert any("sequence 2: removed" in c for c in train_edit["align"]), train_edit["align"]
 

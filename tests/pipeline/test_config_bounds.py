@@ -42,8 +42,8 @@ LEGIT: dict[str, set[int]] = {
     "score.qualitative_per_weather": {0},  # 0: no qualitative figure rows
     "ingest.dz_m": {0, -1},
     "detect.dropout": {0},                # 0: no dropout
-    "detect.score_threshold": {0},        # 0: every detection makes the caption
-    "detect.min_box_score": {0},          # 0: every query goes to boxes.jsonl               # radar height above LiDAR in m: DPFT uses 0; below is < 0
+    "detect_predict.score_threshold": {0},  # 0: every detection makes the caption
+    "detect_predict.min_box_score": {0},  # 0: every query goes to boxes.jsonl               # radar height above LiDAR in m: DPFT uses 0; below is < 0
 }
 
 

@@ -11,8 +11,8 @@ from pipeline.plan import plan
 from pipeline.registry import DEFAULT_TABLE, SPLITS
 
 PROFILES = ["test", "demo", "paper"]
-TRAINING = {"lm_prior", "siglip_prior", "teacher", "align", "finetune"}
-TEST_SIDE = {"decode", "score"}
+TRAINING = {"lm_prior", "siglip_prior", "teacher", "align", "detect", "finetune"}
+TEST_SIDE = {"decode", "detect_predict", "score"}
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_a_train_edit_changes_the_training_keys(hasher, profile):
     base = _plans(hasher, profile)
     moved = _plans(hasher, profile, f"ingest.split.train={_list(split['train'][1:])}",
                    f"ingest.split.test={_list(split['test'] + split['train'][:1])}")
-    for stage in {"align", "finetune"} & set(base):
+    for stage in {"align", "detect", "finetune"} & set(base):
         assert moved[stage].key != base[stage].key, stage
     seq = split["train"][0]
     assert moved["ingest"].sequences[seq] != base["ingest"].sequences[seq]  # its split changed

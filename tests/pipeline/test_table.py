@@ -123,7 +123,7 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
         cfg = load_config(None, list(v.overrides), model=table.config_model).config
         assert cfg.captions.format in ("json", "prose")
     # Spelling out the demo defaults changes no key: 5ch-json is the plain demo run (plus the
-    # detection head, which only adds `detect` and changes `score`).
+    # detection head, which only adds `detect` + `detect_predict` and changes `score`).
     from artifacts.codehash import CodeHasher
     from pipeline.plan import plan
 
@@ -131,8 +131,10 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
     keys = [{n: p.key for n, p in plan(load_config(None, sets, model=table.config_model).config,
                                         table, hasher).items()}
             for sets in ([], list(PAPER_VARIANTS[3].overrides))]
-    upstream = [{n: k for n, k in ks.items() if n not in ("detect", "score")} for ks in keys]
-    assert upstream[0] == upstream[1] and "detect" in keys[1] and "detect" not in keys[0]
+    head = ("detect", "detect_predict")
+    upstream = [{n: k for n, k in ks.items() if n not in (*head, "score")} for ks in keys]
+    assert upstream[0] == upstream[1]
+    assert all(h in keys[1] and h not in keys[0] for h in head)
     xattn = load_config(None, list(PAPER_VARIANTS[4].overrides), model=table.config_model)
     assert (xattn.config.align.pool, tuple(xattn.config.teacher.grid)) == ("xattn", (8, 4))
     assert TableRequest(sets=["a.b=1"], store=Store("/tmp/s")).run_command(

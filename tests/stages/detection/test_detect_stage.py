@@ -1,5 +1,6 @@
-"""The `detect` stage: it learns, writes captions and boxes, resumes exactly, runs under DDP,
-and trains at K-RADAR's full geometry with the same code."""
+"""The `detect` and `detect_predict` stages: the head learns, its predictions are captions and
+boxes, training resumes exactly, runs under DDP, and trains at K-RADAR's full geometry with the
+same code."""
 from __future__ import annotations
 
 import json
@@ -9,9 +10,12 @@ import torch
 
 from detect_fixture import build_detect_fixture
 from schemas.captions import CaptionsConfig
+from artifacts.view import Artifact
 from schemas.detect import DetectConfig, DetectOutputs
-from stages import detect
+from schemas.detect_predict import DetectPredictConfig, DetectPredictOutputs
+from stages import detect, detect_predict
 from stages.captioning import parse
+from stages.detection.head import caption_text
 from stages.training.checkpoint import load_checkpoint
 
 SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3)
@@ -28,17 +32,31 @@ def _rows(path):
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+def _train_and_predict(cfg, arts, root, name, predict_cfg=None):
+    """(training outputs, prediction outputs, prediction dir) of detect then detect_predict."""
+    out, scratch = _dirs(root, name)
+    trained = detect.run(cfg, arts, out, scratch, captions=CaptionsConfig())
+    pout, pscratch = _dirs(root, f"{name}-predict")
+    head = Artifact("detect", "d" * 64, out, {"outputs": trained})
+    predicted = detect_predict.run(predict_cfg or DetectPredictConfig(),
+                                   {**arts, "detect": head}, pout, pscratch,
+                                   captions=CaptionsConfig())
+    return trained, predicted, pout
+
+
 @pytest.mark.parametrize("features", ["pyramid", "tokens"])
 def test_head_learns_and_writes_captions_and_boxes(detect_small, tmp_path, features):
-    out, scratch = _dirs(tmp_path, features)
     cfg = DetectConfig(epochs=12, features=features, **SMALL)
-    outputs = detect.run(cfg, detect_small, out, scratch, captions=CaptionsConfig())
+    outputs, predicted, out = _train_and_predict(cfg, detect_small, tmp_path, features)
     DetectOutputs.model_validate(outputs)
+    DetectPredictOutputs.model_validate(predicted)
     losses = outputs["val_losses"]
     assert losses[-1] < 0.8 * losses[0]
     assert outputs["steps"] == 12 * (24 // 8)
-    assert 0 < outputs["score_threshold"] < 1
-    assert outputs["metrics"]["probe_count_rmse"] == 1.0          # carried from align
+    assert 0 < predicted["score_threshold"] < 1
+    assert predicted["n_frames"] == {"val": 12, "test": 24}
+    assert predicted["metrics"]["probe_count_rmse"] == 1.0          # carried from align
+    assert predicted["metrics"]["val_loss_best"] == outputs["metrics"]["val_loss_best"]
     preds, boxes = _rows(out / "predictions.jsonl"), _rows(out / "boxes.jsonl")
     assert {r["split"] for r in preds} == {"val", "test"} and len(preds) == 36
     assert [r["frame_id"] for r in preds] == [r["frame_id"] for r in boxes]
@@ -46,7 +64,27 @@ def test_head_learns_and_writes_captions_and_boxes(detect_small, tmp_path, featu
         assert parse.parse(r["text"], "json", 4).status == parse.OK, r["text"]
     b = [x for r in boxes for x in r["boxes"]]
     assert b and all(0.01 <= x["score"] <= 1 and x["l"] > 0 for x in b)
-    assert (out / "head.safetensors").is_file()
+    assert (tmp_path / f"{features}-out" / "head.safetensors").is_file()
+
+
+def test_the_head_trains_on_train_and_val_only(detect_small, tmp_path):
+    # detect reads no test frame: with the test sequences gone its head is bit-identical, and a
+    # fixed threshold or box floor is prediction only (detect_predict), no retraining.
+    cfg = DetectConfig(epochs=2, **SMALL)
+    no_test = {**detect_small,
+               "ingest": Artifact("ingest", "j" * 64, tmp_path / "no-test-ingest", {})}
+    (tmp_path / "no-test-ingest").mkdir()
+    (tmp_path / "no-test-ingest" / "frames.jsonl").write_text("".join(
+        line + "\n" for line in (detect_small["ingest"].path / "frames.jsonl").read_text()
+        .splitlines() if json.loads(line)["split"] != "test"))
+    a, _, _ = _train_and_predict(cfg, detect_small, tmp_path, "all")
+    b, p, pout = _train_and_predict(cfg, no_test, tmp_path, "no-test",
+                                    DetectPredictConfig(score_threshold=0.5, min_box_score=0.2))
+    assert (tmp_path / "all-out" / "head.safetensors").read_bytes() == \
+        (tmp_path / "no-test-out" / "head.safetensors").read_bytes()
+    assert a["val_losses"] == b["val_losses"]
+    assert p["score_threshold"] == 0.5 and p["n_frames"] == {"val": 12, "test": 0}
+    assert all(x["score"] >= 0.2 for r in _rows(pout / "boxes.jsonl") for x in r["boxes"])
 
 
 def test_captions_follow_the_gt_rules():
@@ -54,7 +92,7 @@ def test_captions_follow_the_gt_rules():
             {"class": "Bus or Truck", "score": 0.8, "range_m": 12.5, "azimuth_deg": 10.0},
             {"class": "Sedan", "score": 0.7, "range_m": 90.0, "azimuth_deg": 0.0},   # > 80 m
             {"class": "Sedan", "score": 0.2, "range_m": 5.0, "azimuth_deg": 0.0}]    # low score
-    text = detect.caption_text(dets, 0.5, CaptionsConfig(top_k=4))
+    text = caption_text(dets, 0.5, CaptionsConfig(top_k=4))
     assert json.loads(text) == {"count": 2, "objects": [
         {"class": "truck", "azimuth_deg": 10, "range_m": 13},
         {"class": "sedan", "azimuth_deg": -3, "range_m": 30}]}
@@ -89,22 +127,26 @@ def test_killed_training_resumes_exactly(detect_small, tmp_path, monkeypatch):
     assert meta["resumed_from"] == [4]
     for k, v in whole.items():
         assert torch.equal(v, resumed[k]), k
-    assert (out / "predictions.jsonl").read_text() == (out2 / "predictions.jsonl").read_text()
+    assert (out / "head.safetensors").read_bytes() == (out2 / "head.safetensors").read_bytes()
 
 
 def test_finetuning_the_encoder_changes_it(detect_small, tmp_path):
-    out, scratch = _dirs(tmp_path, "ft")
     cfg = DetectConfig(epochs=1, finetune_encoder=True, **SMALL)
-    outputs = detect.run(cfg, detect_small, out, scratch, captions=CaptionsConfig())
+    outputs, _, _ = _train_and_predict(cfg, detect_small, tmp_path, "ft")
     assert outputs["trainable_params"] > 11_000_000           # encoder + head
     from safetensors.torch import load_file
 
     from stages.training.checkpoint import load_align
 
+    out = tmp_path / "ft-out"
     tuned = load_file(str(out / "head.safetensors"))
     enc, _, _ = load_align(detect_small["align"].path)
     key = "backbone.conv1.weight"
     assert not torch.equal(tuned[f"encoder.{key}"], enc.state_dict()[key])
+    # detect_predict predicts with the tuned encoder, not align's
+    head = Artifact("detect", "d" * 64, out, {"outputs": outputs})
+    used, _, _ = detect_predict.load_head(head, detect_small["align"], (32, 16))
+    assert torch.equal(used.state_dict()[key], tuned[f"encoder.{key}"])
 
 
 def test_two_processes_follow_one(detect_small, tmp_path):
@@ -121,9 +163,8 @@ def test_full_kradar_geometry_trains_with_the_same_code(tmp_path):
     # The paper profile's input: 5 channels × 256 range × 107 azimuth bins (0.46 m bins).
     arts = build_detect_fixture(tmp_path / "full", frames_per_seq=4, shape=(5, 256, 107),
                                 range_bin_m=0.462890625, chunk=2)
-    out, scratch = _dirs(tmp_path, "full")
     cfg = DetectConfig(epochs=2, features="pyramid", **{**SMALL, "batch_size": 4})
-    outputs = detect.run(cfg, arts, out, scratch, captions=CaptionsConfig())
+    outputs, _, pout = _train_and_predict(cfg, arts, tmp_path, "full")
     assert outputs["n_memory_cells"] == [32 * 14, 16 * 7, 8 * 4]   # layer2, layer3, layer4
     assert all(v == v for v in outputs["val_losses"])               # finite
-    assert len(_rows(out / "boxes.jsonl")) == 12
+    assert len(_rows(pout / "boxes.jsonl")) == 12

@@ -1,0 +1,21 @@
+"""`detect_predict` stage: the trained head's detections and captions for the val and test
+frames (issue 13, issue 14)."""
+from __future__ import annotations
+
+from pydantic import Field
+
+from .base import BatchSize, Outputs, Section
+
+
+class DetectPredictConfig(Section):
+    # Prediction only: changing these re-predicts, it does not retrain the head (`detect`).
+    score_threshold: float | None = Field(None, ge=0, le=1)  # None: best caption F1 on val
+    min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
+    batch_size: BatchSize = 64                       # frames per forward pass
+
+
+class DetectPredictOutputs(Outputs):
+    format: str = "json"
+    score_threshold: float
+    n_frames: dict[str, int]           # split -> frames predicted (masked ones included)
+    metrics: dict[str, float | None]   # val figures the threshold was chosen on, align's probes

@@ -1,0 +1,163 @@
+"""`detect_predict` stage: the trained set-prediction head (`detect`) on the val and test frames
+(issue 13; docs/detection.md). It is to `detect` what `decode` is to `finetune`: a test-split
+edit reruns it, never the head's training (docs/store.md §1.3).
+
+Selection on val only: the confidence threshold that turns detections into captions is the one
+with the best val caption F1 (unless `detect_predict.score_threshold` is set). Artifact files,
+for the val and test frames:
+
+* `predictions.jsonl` — {frame_id, split, text}: a JSON caption built exactly as the GT ones
+  are (same classes, half-up rounding, FOV filter, count, top-k by range), so `score` reads it
+  like decode's captions;
+* `boxes.jsonl` — {frame_id, split, boxes: [{class, score, x, y, l, w, heading_deg, range_m,
+  azimuth_deg}]}, every query above `min_box_score`, for BEV AP;
+* `config.json` — the threshold, the val figures it was chosen on and the head's key.
+
+A frame `project` wrote as NaN (decision 0160) gets an empty caption with `no_input` and no
+boxes, so it stays among the scored frames.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+from artifacts.view import Artifact
+from schemas.captions import CaptionsConfig
+from schemas.detect import DetectConfig
+from schemas.detect_predict import DetectPredictConfig
+from stages.common.frames import read_frames
+from stages.detection.head import (CONFIG_FILE, HEAD_FILE, Memory, build_head, caption_text,
+                                   check_objects, load_encoder, one_thread, predict,
+                                   radar_frame_ids, radar_set, radar_stats, trainable)
+
+SPLITS = ("val", "test")
+THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(1, 20))
+PROBES = ("probe_count_rmse", "probe_count_rmse_mean_baseline", "probe_bus_truck_acc",
+          "probe_bus_truck_acc_majority_baseline")
+
+
+def _gt_objects(frames: list[dict], captions: CaptionsConfig) -> list:
+    from stages.captioning import parse, render
+
+    return [parse.parse(render.json_caption(*render.select(
+        f["objects"], top_k=captions.top_k, max_range_m=captions.max_range_m,
+        max_abs_azimuth_deg=captions.max_abs_azimuth_deg), with_count=captions.json_count),
+        "json", captions.top_k).objects for f in frames]
+
+
+def caption_scores(frames: list[dict], dets: list[list[dict]], threshold: float,
+                   captions: CaptionsConfig, gt: list | None = None) -> dict:
+    """Caption metrics (F1, range and azimuth MAE on matched objects, ...) of the head's
+    captions at `threshold` against the GT captions of the same frames (`gt`: their parsed
+    objects, when already known)."""
+    from stages.captioning import metrics, parse
+
+    gt = _gt_objects(frames, captions) if gt is None else gt
+    pred = [parse.parse(caption_text(d, threshold, captions), "json", captions.top_k).objects
+            for d in dets]
+    return metrics.summarise(metrics.frame_stats(gt, pred))
+
+
+def choose_threshold(frames, dets, captions: CaptionsConfig) -> tuple[float, dict]:
+    """The confidence threshold with the best val caption F1 (ties: the lower one)."""
+    gt = _gt_objects(frames, captions)
+    best = None
+    for t in THRESHOLDS:
+        m = caption_scores(frames, dets, t, captions, gt)
+        if best is None or (m["f1"] or 0) > (best[1]["f1"] or 0) + 1e-12:
+            best = (t, m)
+    return best
+
+
+def load_head(detect: Artifact, align: Artifact, input_shape: tuple[int, int]):
+    """(encoder, head, head config) of a `detect` artifact over its `align` encoder."""
+    from safetensors.torch import load_file
+
+    saved = json.loads(detect.file(CONFIG_FILE).read_text())
+    if saved.get("align_key") not in (None, align.key):
+        raise ValueError(f"{detect.file(CONFIG_FILE)}: the head was trained on align "
+                         f"{saved['align_key'][:12]}, not on this run's {align.key[:12]}")
+    cfg = DetectConfig.model_validate(saved["detect"])
+    encoder = load_encoder(align.path)
+    head = build_head(cfg, encoder, input_shape)
+    trainable(cfg, encoder, head).load_state_dict(load_file(str(detect.file(HEAD_FILE))))
+    return encoder, head, cfg
+
+
+def run(cfg: DetectPredictConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
+        captions: CaptionsConfig) -> dict:
+    with one_thread():           # features and prediction alike (decision 0192)
+        return _run(cfg, inputs, out, captions)
+
+
+def _run(cfg: DetectPredictConfig, inputs: Mapping[str, Artifact], out: Path,
+         captions: CaptionsConfig) -> dict:
+    from stages.common.jsonl import write_jsonl
+    from stages.detection.metrics import evaluate
+    from stages.training.checkpoint import write_json_atomic
+    from stages.training.data import bad_frames, usable
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    frames = {r["frame_id"]: r for r in read_frames(inputs["ingest"]) if r["split"] in SPLITS}
+    check_objects(list(frames.values()))
+    available = radar_frame_ids(inputs["project"])
+    bad = bad_frames(inputs, "radar")
+    ids, masked = {}, {}
+    for s in SPLITS:
+        ids[s], masked[s] = usable([f for f, r in frames.items()
+                                    if r["split"] == s and f in available], bad)
+    if not ids["val"]:
+        raise ValueError("detect_predict: no val frames with radar data in the project "
+                         "artifact (the threshold is chosen on val; check ingest.split)")
+    stats = radar_stats(inputs["align"].path)
+    shape = tuple(radar_set(inputs["project"].path, ids["val"][:1], stats).frame_shape[1:])
+    encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"], shape)
+    results = {}
+    for s in SPLITS:
+        if ids[s]:
+            memory = Memory(radar_set(inputs["project"].path, ids[s], stats), encoder,
+                            head_cfg.features, cfg.batch_size, True, s)
+            results[s] = predict(head, memory, cfg.batch_size)
+    t1 = time.perf_counter()
+
+    val_frames = [frames[f] for f in ids["val"]]
+    if cfg.score_threshold is None:
+        threshold, val_caption = choose_threshold(val_frames, results["val"], captions)
+    else:
+        threshold = cfg.score_threshold
+        val_caption = caption_scores(val_frames, results["val"], threshold, captions)
+    val_ap = evaluate([f["objects"] for f in val_frames], results["val"],
+                      [f["weather"] for f in val_frames], [f["seq"] for f in val_frames])
+
+    rows, box_rows = [], []
+    for split, dets in results.items():
+        for fid, d in zip(ids[split], dets):
+            rows.append({"frame_id": fid, "split": split,
+                         "text": caption_text(d, threshold, captions)})
+            box_rows.append({"frame_id": fid, "split": split,
+                             "boxes": [b for b in d if b["score"] >= cfg.min_box_score]})
+    for split in SPLITS:
+        for fid in masked[split]:
+            rows.append({"frame_id": fid, "split": split, "text": "", "no_input": "radar"})
+            box_rows.append({"frame_id": fid, "split": split, "boxes": []})
+    write_jsonl(out / "predictions.jsonl", rows)
+    write_jsonl(out / "boxes.jsonl", box_rows)
+    print(f"detect_predict: {time.perf_counter() - t0:.1f} s: features + prediction "
+          f"{t1 - t0:.1f} s, threshold + val AP {time.perf_counter() - t1:.1f} s",
+          file=sys.stderr)
+    align_metrics = inputs["align"].outputs.get("metrics", {})
+    trained = inputs["detect"].outputs.get("metrics", {})
+    metrics = {"val_loss_best": trained.get("val_loss_best"),
+               "val_f1": val_caption["f1"], "val_range_mae": val_caption["range_mae"],
+               "val_azimuth_mae": val_caption["azimuth_mae"],
+               "val_precision": val_caption["precision"], "val_recall": val_caption["recall"],
+               **{f"val_ap_{k}": v for k, v in val_ap["overall"].items()},
+               **{k: align_metrics.get(k) for k in PROBES}}
+    write_json_atomic(out / CONFIG_FILE, {"detect_key": inputs["detect"].key,
+                                          "score_threshold": threshold, "metrics": metrics})
+    return {"format": "json", "score_threshold": threshold,
+            "n_frames": {s: len(ids[s]) + len(masked[s]) for s in SPLITS}, "metrics": metrics}

@@ -277,14 +277,18 @@ class Store:
         return trash
 
     def commit_partition(self, staging: Staging, name: str, recipe: dict[str, Any],
-                         summary: dict[str, Any], replace: bool = False) -> dict[str, Any]:
-        """Publish one partition at `partitions/<stage>/<pkey>/`; returns its manifest."""
+                         summary: dict[str, Any], replace: bool = False,
+                         data: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Publish one partition at `partitions/<stage>/<pkey>/`; returns its manifest. `data`:
+        the {file: identity} map of its source data, whose digest its recipe holds."""
         if (staging.out / MANIFEST).exists():
             raise StoreError(f"partition {staging.stage}/{name}: '{MANIFEST}' is a reserved name")
         manifest = {"schema_version": SCHEMA_VERSION, "stage": staging.stage, "key": staging.key,
                     "partition": name, "fingerprint": recipe.get("fingerprint"),
                     "recipe": recipe, "summary": summary, "created": now_iso(),
                     "files": digest_tree(staging.out)}
+        if data is not None:
+            manifest["data"] = dict(data)
         self._publish(staging, self.partition_dir(staging.stage, staging.key), manifest, replace)
         rmtree(self.root / "scratch" / staging.stage / staging.key)
         return manifest

@@ -5,9 +5,10 @@ only stats).
 
     python bench/identity_scale.py [--frames 35000] [--sequences 58] [--dir /tmp/kradar-stub]
 
-Prints: the cold identity pass (every file read), the warm pass (stat + cache lookup), and the
-`pipeline status` no-op on that index next to the same command on the simulated demo source,
-then one JSON line.
+Prints: the cold identity pass (every file read), the warm pass (stat + cache lookup, the
+per-sequence file maps), the warm digest pass (what a key holds: stats and a signature per
+sequence, no map; decision 0141), and the `pipeline status` no-op on that index next to the same
+command on the simulated demo source, then one JSON line.
 """
 from __future__ import annotations
 
@@ -40,18 +41,25 @@ def make_tree(root: Path, n_seq: int, n_frames: int) -> None:
             (d / "cam-front" / f"cam-front_{idx}.png").write_bytes(png)
 
 
-def status_seconds(store: Path, sets: list[str], repeat: int = 3) -> float:
+def status_seconds(store: Path, sets: list[str], repeat: int = 3) -> tuple[float, float]:
+    """(best wall seconds, best CPU seconds: user + sys) of `pipeline status --json`; the CPU
+    time is what a loaded shared machine does not inflate."""
+    import resource
+
     env = {**os.environ, "PYTHONPATH": str(REPO), "PIPELINE_PROGRESS": "0"}
     args = [sys.executable, "-m", "pipeline", "status", "--store", str(store), "--json"]
     for s in sets:
         args += ["-s", s]
     subprocess.run(args, env=env, check=True, capture_output=True)  # warm the caches
-    times = []
+    times, cpus = [], []
     for _ in range(repeat):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run(args, env=env, check=True, capture_output=True)
         times.append(time.perf_counter() - t)
-    return min(times)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return min(times), min(cpus)
 
 
 def main() -> None:
@@ -60,7 +68,7 @@ def main() -> None:
     ap.add_argument("--sequences", type=int, default=58)
     ap.add_argument("--dir", type=Path, default=None)
     a = ap.parse_args()
-    from stages.kradar.identity import sequences_identity
+    from stages.kradar.identity import sequences_digest, sequences_identity
 
     with tempfile.TemporaryDirectory() as tmp:
         root = a.dir or Path(tmp) / "kradar"
@@ -77,6 +85,10 @@ def main() -> None:
         t = time.perf_counter()
         sequences_identity([root], seqs, cache)
         warm = time.perf_counter() - t
+        sequences_digest([root], seqs, cache)            # fills the per-sequence signatures
+        t = time.perf_counter()
+        sequences_digest([root], seqs, cache)
+        digest = time.perf_counter() - t
         n_train = a.sequences - 12
         split = [f"ingest.split.train=[{','.join(map(str, seqs[:n_train]))}]",
                  f"ingest.split.val=[{','.join(map(str, seqs[n_train:n_train + 6]))}]",
@@ -87,10 +99,14 @@ def main() -> None:
     print(f"files identified        : {n_files} in {a.sequences} sequences")
     print(f"identity, cold (reads)  : {cold:6.2f} s")
     print(f"identity, warm (stats)  : {warm:6.2f} s  ({warm / n_files * 1e6:.1f} us/file)")
-    print(f"status no-op, K-RADAR   : {kradar:6.2f} s")
-    print(f"status no-op, demo (sim): {sim:6.2f} s")
+    print(f"digest, warm (the key)  : {digest:6.2f} s  ({digest / n_files * 1e6:.1f} us/file)")
+    print(f"status no-op, K-RADAR   : {kradar[0]:6.2f} s  (CPU {kradar[1]:.2f} s)")
+    print(f"status no-op, demo (sim): {sim[0]:6.2f} s  (CPU {sim[1]:.2f} s)")
     print(json.dumps({"files": n_files, "cold_s": round(cold, 3), "warm_s": round(warm, 3),
-                      "status_kradar_s": round(kradar, 3), "status_sim_s": round(sim, 3)}))
+                      "digest_warm_s": round(digest, 3),
+                      "status_kradar_s": round(kradar[0], 3),
+                      "status_kradar_cpu_s": round(kradar[1], 3),
+                      "status_sim_s": round(sim[0], 3), "status_sim_cpu_s": round(sim[1], 3)}))
 
 
 if __name__ == "__main__":

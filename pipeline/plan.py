@@ -3,7 +3,9 @@ any stage: keys chain statically, because each input key is itself a recipe key.
 from __future__ import annotations
 
 import typing
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,9 @@ class StagePlan:
     sequences: dict[int, str] = field(default_factory=dict)
     # Per-sequence input -> the sequences of it this stage reads (its key covers only those).
     reads: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    # A stage with source data: sequences -> {file: identity}, the maps behind the digests its
+    # sequence recipes hold under "data" (computed on demand: run and status --explain).
+    data_files: Callable[[Sequence[int]], Mapping[int, Any]] | None = None
 
     @property
     def name(self) -> str:
@@ -113,6 +118,7 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
     non-sequence inputs) and the content identity of the sequence's source data. Any other
     stage's recipe holds, for a per-sequence input, the keys of exactly the sequences it
     reads (`StageSpec.reads`), so an edit of a split it does not read leaves its key alone.
+    Source data enters a sequence recipe as one digest (`StageSpec.data`), not as its file map.
     `data_cache` (default: `data.json` beside the code cache) caches file identities."""
     if data_cache is None and hasher.cache_file is not None:
         data_cache = Path(hasher.cache_file).with_name("data.json")
@@ -134,6 +140,7 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
             "schema_version": SCHEMA_VERSION,
         }
         seq_recipes: dict[int, dict[str, Any]] = {}
+        seq_keys: dict[int, str] = {}
         reads: dict[str, tuple[int, ...]] = {}
         if spec.per_sequence:
             seq_config = {s: recipe_section(getattr(cfg, s), s, per_sequence=True)
@@ -152,7 +159,8 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
                 seq_recipes[seq] = r
             for i in by_seq:
                 reads[i] = tuple(s for s in seq_recipes if s in plans[i].sequences)
-            recipe["sequences"] = {str(s): recipe_key(r) for s, r in seq_recipes.items()}
+            seq_keys = {s: recipe_key(r) for s, r in seq_recipes.items()}
+            recipe["sequences"] = {str(s): k for s, k in seq_keys.items()}
         else:
             splits = set(spec.reads(cfg))
             recipe["reads"] = {}
@@ -162,8 +170,9 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
                 reads[i] = tuple(s for s, r in src.seq_recipes.items() if r.get("split") in wanted)
                 recipe["reads"][i] = {"splits": sorted(splits),
                                       "sequences": {str(s): src.sequences[s] for s in reads[i]}}
+        files = None if spec.data_files is None else partial(spec.data_files, cfg, data_cache)
         plans[name] = StagePlan(spec, recipe_key(recipe), recipe, modules, inputs, seq_recipes,
-                                {s: recipe_key(r) for s, r in seq_recipes.items()}, reads)
+                                seq_keys, reads, files)
     hasher.save()
     return plans
 

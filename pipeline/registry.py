@@ -5,7 +5,7 @@ module (and so without importing torch). Stage modules are imported only to run 
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,8 +43,13 @@ class StageSpec:
     # the train sequences); a consumer's key covers these sequences too.
     shared_splits: tuple[str, ...] = ()
     # Per-sequence stage: the content identity of each sequence's source data, computed without
-    # running the stage ((cfg, cache file) -> {seq: {root-relative file: identity}}).
+    # running the stage: (cfg, cache file) -> {seq: digest of its files' identities}, the key
+    # material; `data_files`: (cfg, cache file, seqs) -> {seq: {root-relative file: identity}},
+    # the maps behind those digests (kept in the partition manifests, so that status --explain
+    # names the file that changed).
     data: Callable[[PipelineConfig, Path | None], Mapping[int, Any]] | None = None
+    data_files: Callable[[PipelineConfig, Path | None, Sequence[int]],
+                         Mapping[int, Mapping[str, str] | None]] | None = None
     # The roots that root-relative data paths in its artifact resolve against, under the
     # consumer's own config and store ((cfg, the stage's loaded inputs) -> roots).
     roots: Callable[[PipelineConfig, Mapping[str, Any]], tuple[Path, ...]] | None = None
@@ -106,13 +111,24 @@ def _simulated(cfg: PipelineConfig) -> dict[int, str | None]:
 
 
 def _ingest_data(cfg: PipelineConfig, cache: Path | None) -> Mapping[int, Any]:
-    """K-RADAR source: each split sequence's files by content (stages/kradar/identity.py)."""
+    """K-RADAR source: a digest of each split sequence's files by content
+    (stages/kradar/identity.py)."""
+    if cfg.ingest.source != "kradar":
+        return {}
+    from stages.kradar.identity import sequences_digest
+
+    wanted = [s for split in SPLITS for s in getattr(cfg.ingest.split, split)]
+    return sequences_digest(cfg.ingest.roots, wanted, cache)
+
+
+def _ingest_data_files(cfg: PipelineConfig, cache: Path | None,
+                       seqs: Sequence[int]) -> Mapping[int, Mapping[str, str] | None]:
+    """K-RADAR source: these sequences' {file: identity}, the maps behind their digests."""
     if cfg.ingest.source != "kradar":
         return {}
     from stages.kradar.identity import sequences_identity
 
-    wanted = [s for split in SPLITS for s in getattr(cfg.ingest.split, split)]
-    return sequences_identity(cfg.ingest.roots, wanted, cache)
+    return sequences_identity(cfg.ingest.roots, seqs, cache)
 
 
 def _ingest_roots(cfg: PipelineConfig, inputs: Mapping[str, Any]) -> tuple[Path, ...]:
@@ -127,7 +143,7 @@ STAGES: tuple[StageSpec, ...] = (
     StageSpec("simulate", "stages.simulate", _always(), partitioned=True, per_sequence=True,
               sequences=_simulated, enabled=lambda cfg: cfg.ingest.source == "sim"),
     StageSpec("ingest", "stages.ingest", _ingest_inputs, partitioned=True, per_sequence=True,
-              data=_ingest_data, roots=_ingest_roots),
+              data=_ingest_data, data_files=_ingest_data_files, roots=_ingest_roots),
     StageSpec("project", "stages.project", _always("ingest"), partitioned=True,
               per_sequence=True, shared_splits=("train",)),
     StageSpec("captions", "stages.captions", _always("ingest"), per_sequence=True),

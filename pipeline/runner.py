@@ -210,8 +210,10 @@ class Runner:
                 counts["restored"] += 1
             else:
                 todo.append((name, pkey, precipe))
+        data = self._data_files(p, [name for name, _, _ in todo])
         if todo and hasattr(module, "run_partitions"):
-            counts["ran"] += self._run_batch(p, module, section, inputs, extras, force, todo)
+            counts["ran"] += self._run_batch(p, module, section, inputs, extras, force, todo,
+                                             data)
             counts["cached"] += len(todo) - counts["ran"]
             return done, counts
         for name, pkey, precipe in todo:
@@ -226,7 +228,8 @@ class Runner:
                     summary = self._call(p, f"partition {name!r}", module.run_partition, section,
                                          inputs, name, staging.out, scratch, **extras)
                     summary = self._json_object(p, f"partition {name!r} summary", summary)
-                    self.store.commit_partition(staging, name, precipe, summary, replace=force)
+                    self.store.commit_partition(staging, name, precipe, summary, replace=force,
+                                                data=data.get(name))
                 except StoreError as e:
                     raise StageFailed(f"stage {p.name!r} failed: partition {name!r}: {e}") from None
                 finally:
@@ -234,9 +237,18 @@ class Runner:
             counts["ran"] += 1
         return done, counts
 
+    def _data_files(self, p: StagePlan, names: list[str]) -> dict[str, Any]:
+        """Partition -> the {file: identity} map behind its recipe's data digest (docs/store.md
+        §1.4), for the partitions about to run; {} for a stage without source data."""
+        seqs = [int(n) for n in names if n.isdigit()]
+        if p.data_files is None or not seqs:
+            return {}
+        return {str(s): m for s, m in p.data_files(seqs).items() if m is not None}
+
     def _run_batch(self, p: StagePlan, module: Any, section: Any,
                    inputs: Mapping[str, Artifact], extras: dict[str, Any], force: bool,
-                   todo: list[tuple[str, str, dict[str, Any]]]) -> int:
+                   todo: list[tuple[str, str, dict[str, Any]]],
+                   data: Mapping[str, Any]) -> int:
         """Partitions a stage computes together (`run_partitions(cfg, inputs, jobs, done)`,
         e.g. in a process pool): each is locked, staged and committed on its own as `done`
         reports it, so a killed batch keeps what finished. Returns how many ran."""
@@ -254,7 +266,8 @@ class Runner:
                 staging, precipe = stagings[name]
                 summary = self._json_object(p, f"partition {name!r} summary", summary)
                 try:
-                    self.store.commit_partition(staging, name, precipe, summary)
+                    self.store.commit_partition(staging, name, precipe, summary,
+                                                data=data.get(name))
                 except StoreError as e:
                     raise StageFailed(f"stage {p.name!r} failed: partition {name!r}: {e}") from None
 

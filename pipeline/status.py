@@ -96,11 +96,12 @@ def _sequence_causes(store: Store, ref: dict[str, Any], p: StagePlan,
                      seq: int) -> list[dict[str, str]]:
     """Why one sequence's key changed: its old part recipe (in the ref's artifact) against the
     new one, down to the source file whose content changed."""
-    old = None
+    old, old_files = None, None
     try:
         entry = store.manifest(p.name, ref["key"]).get("partitions", {}).get(str(seq))
         if entry:
-            old = store.partition_manifest(p.name, entry["key"]).get("recipe")
+            part = store.partition_manifest(p.name, entry["key"])
+            old, old_files = part.get("recipe"), part.get("data")
     except Exception:  # noqa: BLE001 - gone or unreadable: say less, never fail status
         old = None
     new = p.seq_recipes.get(seq, {})
@@ -118,9 +119,13 @@ def _sequence_causes(store: Store, ref: dict[str, Any], p: StagePlan,
     for k in sorted(set(oi) | set(ni)):
         if oi.get(k) != ni.get(k):
             out.append({"kind": "input", "detail": f"{k} sequence {seq}: changed"})
-    for f, how in _changes(old.get("data") or {}, new.get("data") or {}):
-        what = "content changed" if how == "changed" else f"file {how}"
-        out.append({"kind": "input", "detail": f"sequence {seq}: {seq}/{f}: {what}"})
+    if old.get("data") != new.get("data"):  # the digest of its files: name the files
+        a = old_files if isinstance(old_files, dict) else \
+            old["data"] if isinstance(old.get("data"), dict) else {}  # a map: an older store
+        b = (p.data_files([seq]).get(seq) if p.data_files is not None else None) or {}
+        for f, how in _changes(a, b):
+            what = "content changed" if how == "changed" else f"file {how}"
+            out.append({"kind": "input", "detail": f"sequence {seq}: {seq}/{f}: {what}"})
     return out or [{"kind": "input", "detail": f"sequence {seq}: changed"}]
 
 

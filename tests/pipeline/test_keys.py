@@ -118,11 +118,33 @@ def test_kradar_source_is_keyed_by_content_not_by_mount_point(hasher, tmp_path):
     assert c["ingest"].key != a["ingest"].key
     assert c["ingest"].sequences[1] == a["ingest"].sequences[1]
     assert c["align"].key == a["align"].key and c["decode"].key != a["decode"].key
-    assert c["ingest"].seq_recipes[5]["data"]["info_label/00010_00010.txt"] != \
-        a["ingest"].seq_recipes[5]["data"]["info_label/00010_00010.txt"]
+    # the key holds a digest of the sequence's file map; the map is there on demand
+    assert c["ingest"].seq_recipes[5]["data"] != a["ingest"].seq_recipes[5]["data"]
+    assert c["ingest"].seq_recipes[5]["data"].startswith("blake2b:")
+    from stages.kradar.identity import map_digest
+
+    files = c["ingest"].data_files([5])[5]           # the map behind the digest, as it is now
+    assert map_digest(files) == c["ingest"].seq_recipes[5]["data"]
+    assert set(files) == {"description.txt", "info_label/00010_00010.txt",
+                          "radar_tesseract/tesseract_00010.mat", "cam-front/cam-front_00010.png"}
     # a tesseract rewritten in place with other bytes at its end changes the key too
     mat = one / "1" / "radar_tesseract" / "tesseract_00010.mat"
     mat.write_bytes(b"m" * 4999 + b"x")
     d = _plans(hasher, "test", *sets, f"ingest.roots=[{one}]", data_cache=cache)
     assert d["ingest"].sequences[1] != c["ingest"].sequences[1]
     assert d["align"].key != c["align"].key
+
+
+def test_a_no_op_reads_no_per_file_cache_and_still_sees_an_in_place_edit(tmp_path):
+    from stages.kradar.identity import map_digest, sequences_digest, sequences_identity
+
+    root = _tree(tmp_path / "kradar")
+    cache = tmp_path / "data.json"
+    first = sequences_digest([root], [1, 2, 5], cache)
+    assert first[1] == map_digest(sequences_identity([root], [1], None)[1])
+    assert (tmp_path / "data_sequences.json").is_file()
+    cache.write_text("not json")         # a warm no-op must not need the per-file cache
+    assert sequences_digest([root], [1, 2, 5], cache) == first
+    (root / "2" / "info_label" / "00010_00010.txt").write_text("label of 2, revised, longer\n")
+    again = sequences_digest([root], [1, 2, 5], cache)
+    assert again[2] != first[2] and again[1] == first[1] and again[5] == first[5]

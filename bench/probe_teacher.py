@@ -1,44 +1,56 @@
 """Diagnostic: do the teacher's pooled tokens carry object counts that generalise to unseen
-sequences? Ridge probe (train split -> val split) on a store's `teacher` artifact.
+sequences? The same ridge probes as `align`'s Stage-1 report (stages/training/probes.py: train
+split -> val split, λ by leave-sequences-out CV on train) on a store's `teacher` artifact.
 
     python bench/probe_teacher.py STORE_DIR
 
-Prints val RMSE per ridge strength next to predicting the train mean. On the demo with the
-random SigLIP teacher it does not beat the mean (decision 0066, issue 5 notes).
+Prints the val count RMSE and bus/truck accuracy of the probes next to their trivial baselines
+(predict the train mean / the majority), then one JSON line. On the demo with the random
+SigLIP teacher it does not beat the mean (decision 0066, issue 5 notes).
 """
 from __future__ import annotations
 
 import glob
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import zarr
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from schemas.align import AlignConfig  # noqa: E402
+from stages.training.probes import probe_labels, probe_metrics  # noqa: E402
+
 
 def main(store: str) -> None:
-    counts = {}
+    fov = AlignConfig()                 # the field of view align's probes count objects in
+    labels = {}
     ingest = json.load(open(f"{store}/refs/ingest.json"))["key"]
     for path in glob.glob(f"{store}/objects/ingest/{ingest}/parts/*/frames.jsonl"):
         for line in open(path):
             r = json.loads(line)
-            counts[r["frame_id"]] = (r["split"], sum(
-                1 for o in r["objects"] if abs(o["azimuth_deg"]) <= 53 and o["range_m"] <= 80))
-    X, y, split = [], [], []
+            labels[r["frame_id"]] = (r["split"], probe_labels(r, fov.fov_max_range_m,
+                                                              fov.fov_max_abs_azimuth_deg))
+    rows = {"train": ([], [], []), "val": ([], [], [])}
     key = json.load(open(f"{store}/refs/teacher.json"))["key"]  # the current teacher artifact
-    for part in glob.glob(f"{store}/objects/teacher/{key}/parts/*/teacher.zarr"):
+    for part in sorted(glob.glob(f"{store}/objects/teacher/{key}/parts/*/teacher.zarr")):
         g = zarr.open_group(part, mode="r")
         for fid, tok in zip(g["frame_id"][:], g["tokens"][:]):
-            X.append(tok.ravel()); y.append(counts[fid][1]); split.append(counts[fid][0])
-    X, y, split = np.array(X), np.array(y, float), np.array(split)
-    tr, va = split == "train", split == "val"
-    z = (X - X[tr].mean(0)) / (X[tr].std(0) + 1e-6)
-    base = np.sqrt(np.mean((y[tr].mean() - y[va]) ** 2))
-    for lam in (10, 100, 1000, 10000):
-        w = np.linalg.solve(z[tr].T @ z[tr] + lam * np.eye(z.shape[1]),
-                            z[tr].T @ (y[tr] - y[tr].mean()))
-        rmse = np.sqrt(np.mean((z[va] @ w + y[tr].mean() - y[va]) ** 2))
-        print(f"ridge {lam:>6}: val count RMSE {rmse:.2f}   (predict the train mean: {base:.2f})")
+            split, y = labels[str(fid)]
+            if split in rows:
+                x_, y_, seq = rows[split]
+                x_.append(tok.ravel())          # every token: where in the image counts
+                y_.append(y)
+                seq.append(str(fid).split("/")[0])
+    (xt, yt, groups), (xv, yv, _) = rows["train"], rows["val"]
+    m = probe_metrics(np.array(xt, float), yt, np.array(xv, float), yv, groups)
+    print(f"val count RMSE   {m['probe_count_rmse']:.3f}  "
+          f"(predict the train mean: {m['probe_count_rmse_mean_baseline']:.3f})")
+    print(f"val bus/truck acc {m['probe_bus_truck_acc']:.3f}  "
+          f"(majority: {m['probe_bus_truck_acc_majority_baseline']:.3f})")
+    print(json.dumps({"frames": {"train": len(yt), "val": len(yv)}, **m}))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ baseline) and the token-norm report (projector outputs vs. the VLM's input-embed
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from collections.abc import Mapping
@@ -29,7 +28,8 @@ from artifacts.view import Artifact
 from schemas.align import AlignConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import log, track
-from stages.common.frames import BUS_OR_TRUCK, fov_objects, read_frames
+from stages.common.frames import read_frames
+from stages.training.probes import embedding_norm, pooled_features, probe_labels, probe_metrics
 
 SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.data)
 
@@ -94,7 +94,8 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
     stride = (auto_output_stride(input_shape, grid) if cfg.output_stride == "auto"
               else cfg.output_stride)
     by_id = {r["frame_id"]: r for r in frames}
-    labels = {s: [probe_labels(by_id[f], cfg) for f in ids] for s, ids in split_ids.items()}
+    labels = {s: [probe_labels(by_id[f], cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg)
+                  for f in ids] for s, ids in split_ids.items()}
     return {
         "cfg": cfg.model_dump(mode="json"),
         "project_dir": str(project.path), "teacher_dir": str(teacher.path),
@@ -112,12 +113,6 @@ def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
         "n_tokens": n_tokens, "scratch": str(scratch),
         "precision": resolve_precision(cfg.precision),  # what `auto` is on this machine
     }
-
-
-def probe_labels(rec: dict, cfg: AlignConfig) -> list[float]:
-    """[objects in the field of view, bus/truck present (0/1)] for one frame."""
-    objs = fov_objects(rec, cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg)
-    return [float(len(objs)), float(any(o["class"] == BUS_OR_TRUCK for o in objs))]
 
 
 # ----------------------------------------------------------------------------- model and loss
@@ -272,59 +267,6 @@ def _train(job: dict, ctx) -> None:
 
 
 # ----------------------------------------------------------------------------- diagnostics
-def ridge_probe(x_train, y_train, x_val, groups,
-                lambdas=(1e-1, 1.0, 10.0, 1e2, 1e3, 1e4, 1e5)):
-    """Closed-form ridge regression on standardised features; λ chosen by leave-sequences-out
-    cross-validation on the train split only (neighbouring frames of one sequence are nearly
-    duplicates, so random folds would favour over-fitting). Returns predictions for `x_val`."""
-    import numpy as np
-
-    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
-    xt, xv = (x_train - mu) / sd, (x_val - mu) / sd
-
-    def fit(x, y, lam):
-        ym = y.mean()
-        w = np.linalg.solve(x.T @ x + lam * np.eye(x.shape[1]), x.T @ (y - ym))
-        return w, ym
-
-    uniq = sorted(set(groups))
-    folds = [uniq[i::4] for i in range(min(4, len(uniq)))]
-    best, best_err = lambdas[-1], math.inf
-    for lam in lambdas if len(folds) > 1 else ():
-        err = 0.0
-        for fold in folds:
-            held = np.isin(groups, fold)
-            w, ym = fit(xt[~held], y_train[~held], lam)
-            err += float(((xt[held] @ w + ym - y_train[held]) ** 2).sum())
-        if err < best_err:
-            best, best_err = lam, err
-    w, ym = fit(xt, y_train, best)
-    return xv @ w + ym
-
-
-def embedding_norm(model_dir: Path | None) -> float | None:
-    """Mean L2 norm of the VLM's input-embedding rows, read from its safetensors files without
-    loading the model (`*embed_tokens.weight`). None when no VLM directory is available."""
-    if model_dir is None:
-        return None
-    import torch
-    from safetensors import safe_open
-
-    files = sorted(Path(model_dir).glob("*.safetensors"))
-    for path in files:
-        with safe_open(str(path), "pt") as f:
-            for key in f.keys():
-                if key.endswith("embed_tokens.weight"):
-                    sl = f.get_slice(key)
-                    rows = sl.get_shape()[0]
-                    total = 0.0
-                    for i in range(0, rows, 8192):   # bounded memory for 150k-row vocabularies
-                        total += float(torch.linalg.vector_norm(sl[i:i + 8192].float(), dim=1).sum())
-                    return total / rows
-    raise ValueError(f"{model_dir}: no '*embed_tokens.weight' tensor in "
-                     f"{[p.name for p in files] or 'any *.safetensors file'}")
-
-
 def vlm_model_dir(inputs: Mapping[str, Artifact], vlm: VlmConfig) -> Path | None:
     """`vlm.path`, else the `lm_prior` artifact's `model/`, else None; checks H against it."""
     if vlm.path:
@@ -344,7 +286,8 @@ def vlm_model_dir(inputs: Mapping[str, Artifact], vlm: VlmConfig) -> Path | None
 
 
 def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
-    import numpy as np
+    """The Stage-1 report: the predict-the-mean-target val loss, the linear probes
+    (stages.training.probes) and the token norms."""
     import torch
     from torch.utils.data import DataLoader
 
@@ -360,30 +303,13 @@ def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
     baseline = mean_loss(model, val_set, cfg.batch_size,
                          predict=lambda y: mean_target.expand_as(y))
 
-    def features(dataset):
-        pooled, norms = [], []
-        model.eval()
-        with torch.no_grad():
-            for x, _ in DataLoader(dataset, batch_size=cfg.batch_size):
-                tokens = model.encoder(x)
-                pooled.append(tokens.mean(1).double().numpy())
-                norms.append(torch.linalg.vector_norm(model.projector(tokens), dim=-1).flatten())
-        return np.concatenate(pooled), float(torch.cat(norms).mean())
-
-    f_train, _ = features(train_set)
-    f_val, proj_norm = features(val_set)
-    y_train, y_val = np.asarray(job["labels"]["train"]), np.asarray(job["labels"]["val"])
-    groups = np.asarray([i.split("/")[0] for i in job["train_ids"]])
-    count_pred = ridge_probe(f_train, y_train[:, 0], f_val, groups)
-    bt_pred = ridge_probe(f_train, y_train[:, 1], f_val, groups) >= 0.5
-    majority = float(y_train[:, 1].mean() >= 0.5)
-    rmse = lambda p: float(np.sqrt(np.mean((p - y_val[:, 0]) ** 2)))  # noqa: E731
+    model.eval()
+    f_train, _ = pooled_features(model.encoder, model.projector, train_set, cfg.batch_size)
+    f_val, proj_norm = pooled_features(model.encoder, model.projector, val_set, cfg.batch_size)
+    groups = [i.split("/")[0] for i in job["train_ids"]]
     return {
         "val_loss_mean_baseline": baseline,
-        "probe_count_rmse": rmse(count_pred),
-        "probe_count_rmse_mean_baseline": rmse(np.full(len(y_val), y_train[:, 0].mean())),
-        "probe_bus_truck_acc": float(np.mean(bt_pred == (y_val[:, 1] >= 0.5))),
-        "probe_bus_truck_acc_majority_baseline": float(np.mean(majority == y_val[:, 1])),
+        **probe_metrics(f_train, job["labels"]["train"], f_val, job["labels"]["val"], groups),
         "token_norm_projector": proj_norm,
         "token_norm_embedding": embedding_norm(vlm_dir),
     }

@@ -18,6 +18,7 @@ from conftest import build_fixture
 from schemas.align import AlignConfig, AlignOutputs
 from schemas.vlm import VlmConfig
 from stages import align
+from stages.training import probes
 from stages.training.checkpoint import load_align, load_checkpoint
 from test_checkpoints import assert_no_pickle
 
@@ -83,16 +84,32 @@ def test_ridge_probe_recovers_a_linear_signal():
     x = rng.normal(size=(200, 20))
     y = x @ rng.normal(size=20) + 3.0
     groups = np.repeat(np.arange(8), 25)
-    pred = align.ridge_probe(x[:150], y[:150], x[150:], groups[:150])
+    pred = probes.ridge_probe(x[:150], y[:150], x[150:], groups[:150])
     assert np.sqrt(np.mean((pred - y[150:]) ** 2)) < 0.2 * y.std()
+
+
+def test_probe_metrics_beat_their_baselines_on_a_readable_signal():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(240, 12))
+    count = np.clip(np.round(2 + x[:, 0] * 1.5), 0, None)
+    truck = (x[:, 1] > 0.3).astype(float)
+    y = np.stack([count, truck], 1)
+    groups = np.repeat(np.arange(8), 20)
+    m = probes.probe_metrics(x[:160], y[:160], x[160:], y[160:], groups)
+    assert m["probe_count_rmse"] < 0.5 * m["probe_count_rmse_mean_baseline"]
+    assert m["probe_bus_truck_acc"] > m["probe_bus_truck_acc_majority_baseline"] + 0.1
+    noise = probes.probe_metrics(rng.normal(size=(160, 12)), y[:160],
+                                 rng.normal(size=(80, 12)), y[160:], groups)
+    assert noise["probe_count_rmse"] > 0.8 * noise["probe_count_rmse_mean_baseline"]
 
 
 def test_token_norm_of_the_vlm_embedding(tmp_path, artifacts_small):
     emb = torch.randn(10, 16)
     save_file({"model.language_model.embed_tokens.weight": emb, "other": torch.zeros(2)},
               str(tmp_path / "model.safetensors"))
-    assert align.embedding_norm(tmp_path) == pytest.approx(float(emb.norm(dim=1).mean()), rel=1e-5)
-    assert align.embedding_norm(None) is None
+    assert probes.embedding_norm(tmp_path) == pytest.approx(float(emb.norm(dim=1).mean()),
+                                                            rel=1e-5)
+    assert probes.embedding_norm(None) is None
     (tmp_path / "config.json").write_text(json.dumps({"text_config": {"hidden_size": 16}}))
     assert align.vlm_model_dir({}, VlmConfig(path=str(tmp_path), hidden_size=16)) == tmp_path
     with pytest.raises(ValueError, match="vlm.hidden_size is 128 but .* says hidden_size 16"):

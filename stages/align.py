@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -30,12 +29,23 @@ from schemas.vlm import VlmConfig
 from stages.common.progress import log, track
 from stages.common.frames import read_frames
 from stages.training.probes import embedding_norm, pooled_features, probe_labels, probe_metrics
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `align` reads (stages/common/inputs.py); the LM prior when the
+    VLM is the demo one."""
+    ingest: Annotated[Artifact, Reads("train", "val")]
+    project: Annotated[Artifact, Reads("train", "val")]
+    teacher: Annotated[Artifact, Reads("train", "val")]
+    lm_prior: NotRequired[Artifact]
 
 SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.data)
 
 
 # ----------------------------------------------------------------------------- the job plan
-def plan(cfg: AlignConfig, inputs: Mapping[str, Artifact], scratch: Path,
+def plan(cfg: AlignConfig, inputs: Inputs, scratch: Path,
          vlm: VlmConfig) -> dict:
     """Everything training needs, as JSON (torchrun workers read it from `scratch/job.json`)."""
     from stages.kradar.zarr_io import open_group
@@ -267,7 +277,7 @@ def _train(job: dict, ctx) -> None:
 
 
 # ----------------------------------------------------------------------------- diagnostics
-def vlm_model_dir(inputs: Mapping[str, Artifact], vlm: VlmConfig) -> Path | None:
+def vlm_model_dir(inputs: Inputs, vlm: VlmConfig) -> Path | None:
     """`vlm.path`, else the `lm_prior` artifact's `model/`, else None; checks H against it."""
     if vlm.path:
         path = Path(vlm.path)
@@ -316,7 +326,7 @@ def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
 
 
 # ----------------------------------------------------------------------------- the stage
-def run(cfg: AlignConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
+def run(cfg: AlignConfig, inputs: Inputs, out: Path, scratch: Path, *,
         vlm: VlmConfig) -> dict:
     from stages.training.checkpoint import save_align
     from stages.training.job import train_to_final_checkpoint

@@ -1,7 +1,6 @@
 """`captions` stage: prose and JSON ground-truth captions for every ingested frame."""
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -11,6 +10,13 @@ from stages.common.frames import iter_frames
 from stages.common.jsonl import InputError, write_jsonl
 from stages.captioning.vocab import CLASS_WORDS
 from stages.common.progress import track
+from typing import Annotated, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `captions` reads (stages/common/inputs.py)."""
+    ingest: Annotated[Artifact, Reads("train", "val", "test")]
 
 _FRAME_KEYS = ("frame_id", "seq", "split", "weather", "objects")
 _OBJECT_KEYS = ("class", "range_m", "azimuth_deg")
@@ -25,7 +31,7 @@ def caption_frame(frame: dict, cfg: CaptionsConfig) -> dict:
             "objects": [o.as_json() for o in objs]}
 
 
-def run(cfg: CaptionsConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
+def run(cfg: CaptionsConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
     frames = list(iter_frames(inputs["ingest"], _FRAME_KEYS))
     rows, n_fov = [], 0
     for path, lineno, frame in track(frames, "captions"):

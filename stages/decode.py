@@ -20,9 +20,22 @@ from artifacts.view import Artifact
 from schemas.decode import DecodeConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import track
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
 
 
-def run(cfg: DecodeConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+class Inputs(TypedDict):
+    """The typed view of what `decode` reads (stages/common/inputs.py); the LM prior when the
+    VLM is the demo one."""
+    ingest: Annotated[Artifact, Reads("val", "test")]
+    project: Annotated[Artifact, Reads("val", "test")]
+    captions: Annotated[Artifact, Reads("val", "test")]
+    align: Artifact
+    finetune: Artifact
+    lm_prior: NotRequired[Artifact]
+
+
+def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
         vlm: VlmConfig) -> dict:
     from stages.training.data import bad_frames, usable
     from stages.vlm.data import caption_format, read_captions, split
@@ -85,7 +98,7 @@ def write_predictions(path: Path, frame_ids: list[str], texts: Mapping[str, str]
                        for fid in frame_ids))
 
 
-def load_model(inputs: Mapping[str, Artifact], vlm: VlmConfig, frame_ids: list[str],
+def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
                scratch: Path, precision: str = "float32"):
     """(captioner, tokenizer, encoder, input frames, encoder tokens) for the test frames.
 

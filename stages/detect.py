@@ -33,13 +33,22 @@ from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memo
                                    build_head, check_objects, encode_target, load_encoder,
                                    one_thread, radar_frame_ids, radar_set, radar_stats,
                                    target_objects, trainable)
+from typing import Annotated, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `detect` reads (stages/common/inputs.py)."""
+    ingest: Annotated[Artifact, Reads("train", "val")]
+    project: Annotated[Artifact, Reads("train", "val")]
+    align: Artifact
 
 SHUFFLE_WINDOW = 4
 SPLITS = ("train", "val")     # what it reads; the test frames are detect_predict's
 
 
 # ----------------------------------------------------------------------------- the job plan
-def plan(cfg: DetectConfig, inputs: Mapping[str, Artifact], scratch: Path,
+def plan(cfg: DetectConfig, inputs: Inputs, scratch: Path,
          captions: CaptionsConfig) -> dict:
     from stages.training.data import bad_frames, usable
 
@@ -211,13 +220,13 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
 
 
 # ----------------------------------------------------------------------------- the stage
-def run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
+def run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path, *,
         captions: CaptionsConfig) -> dict:
     with one_thread():           # features and training alike (decision 0192)
         return _run(cfg, inputs, out, scratch, captions)
 
 
-def _run(cfg: DetectConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+def _run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path,
          captions: CaptionsConfig) -> dict:
     from stages.training.checkpoint import save_tensors_atomic, write_json_atomic
     from stages.training.job import train_to_final_checkpoint

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -32,6 +31,16 @@ from stages.common.frames import read_frames
 from stages.detection.head import (CONFIG_FILE, HEAD_FILE, Memory, build_head, caption_text,
                                    check_objects, load_encoder, one_thread, predict,
                                    radar_frame_ids, radar_set, radar_stats, trainable)
+from typing import Annotated, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `detect_predict` reads (stages/common/inputs.py)."""
+    ingest: Annotated[Artifact, Reads("val", "test")]
+    project: Annotated[Artifact, Reads("val", "test")]
+    align: Artifact
+    detect: Artifact
 
 SPLITS = ("val", "test")
 THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(1, 20))
@@ -87,13 +96,13 @@ def load_head(detect: Artifact, align: Artifact, input_shape: tuple[int, int]):
     return encoder, head, cfg
 
 
-def run(cfg: DetectPredictConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path, *,
+def run(cfg: DetectPredictConfig, inputs: Inputs, out: Path, scratch: Path, *,
         captions: CaptionsConfig) -> dict:
     with one_thread():           # features and prediction alike (decision 0192)
         return _run(cfg, inputs, out, captions)
 
 
-def _run(cfg: DetectPredictConfig, inputs: Mapping[str, Artifact], out: Path,
+def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
          captions: CaptionsConfig) -> dict:
     from stages.common.jsonl import write_jsonl
     from stages.detection.metrics import evaluate

@@ -25,9 +25,21 @@ from schemas.finetune import FinetuneConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import log, track
 from stages.vlm.sensors import camera_records, device, encode_radar
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
 
 
-def run(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+class Inputs(TypedDict):
+    """The typed view of what `finetune` reads (stages/common/inputs.py); the LM prior when the
+    VLM is the demo one."""
+    ingest: Annotated[Artifact, Reads("train", "val")]
+    project: Annotated[Artifact, Reads("train", "val")]
+    captions: Annotated[Artifact, Reads("train", "val")]
+    align: Artifact
+    lm_prior: NotRequired[Artifact]
+
+
+def run(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
         vlm: VlmConfig) -> dict:
     job = prepare_job(cfg, inputs, out, scratch, vlm)
     if cfg.nproc > 1:
@@ -40,7 +52,7 @@ def run(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch:
     return train_job(job)
 
 
-def prepare_job(cfg: FinetuneConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
                 vlm: VlmConfig) -> dict:
     """Everything a training process needs, as JSON (it crosses into torchrun ranks): paths,
     configs, train captions, and the frozen encoder's tokens computed once into scratch."""

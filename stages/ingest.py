@@ -20,12 +20,21 @@ from schemas.ingest import IngestConfig
 from stages.common import heldout
 from stages.common.frames import FRAMES_FILE, read_frames  # noqa: F401 (the format's reader)
 from stages.common.jsonl import write_jsonl
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
+from artifacts.view import Artifact
+
+
+class Inputs(TypedDict):
+    """The typed view of what `ingest` reads (stages/common/inputs.py); the simulated tree with
+    `ingest.source: sim`, else `ingest.roots`."""
+    simulate: NotRequired[Annotated[Artifact, Reads("train", "val", "test")]]
 
 QUARANTINE_FILE = "quarantine.jsonl"
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _roots(cfg: IngestConfig, inputs: Mapping) -> tuple[list[Path], str]:
+def _roots(cfg: IngestConfig, inputs: Inputs) -> tuple[list[Path], str]:
     """(roots, geometry name): the simulate artifact's `parts/` (each partition is a sequence
     folder) or the configured K-RADAR roots."""
     if cfg.source == "sim":
@@ -41,7 +50,7 @@ def _wanted(cfg: IngestConfig) -> set[int]:
     return {s for split in (cfg.split.train, cfg.split.val, cfg.split.test) for s in split}
 
 
-def partitions(cfg: IngestConfig, inputs: Mapping) -> dict[str, str]:
+def partitions(cfg: IngestConfig, inputs: Inputs) -> dict[str, str]:
     """One partition per split sequence found in the roots (docs/store.md §1.3)."""
     from stages.kradar import index_check, reader
 
@@ -51,7 +60,7 @@ def partitions(cfg: IngestConfig, inputs: Mapping) -> dict[str, str]:
     return {str(seq): "" for seq in sorted(_wanted(cfg) & set(found))}
 
 
-def run_partition(cfg: IngestConfig, inputs: Mapping, name: str, out: Path,
+def run_partition(cfg: IngestConfig, inputs: Inputs, name: str, out: Path,
                   scratch: Path) -> dict:
     """`frames.jsonl` and `quarantine.jsonl` of one sequence; file paths in them are relative
     to the root the sequence was found in, which each consumer resolves (Artifact.roots)."""
@@ -119,7 +128,7 @@ def run_partition(cfg: IngestConfig, inputs: Mapping, name: str, out: Path,
                                                               for f in frames)}
 
 
-def finalize(cfg: IngestConfig, inputs: Mapping, parts: Mapping[str, tuple[Path, dict]],
+def finalize(cfg: IngestConfig, inputs: Inputs, parts: Mapping[str, tuple[Path, dict]],
              out: Path) -> dict:
     from stages.common.jsonl import read_jsonl
     from stages.kradar import index_check, reader

@@ -14,7 +14,6 @@ batch stays text-only on the train-split captions.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -22,6 +21,14 @@ from schemas.captions import CaptionsConfig
 from schemas.lm_prior import LmPriorConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import track
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `lm_prior` reads (stages/common/inputs.py)."""
+    captions: Annotated[Artifact, Reads("train")]
+    ingest: NotRequired[Annotated[Artifact, Reads("train")]]
 
 
 def corpus(cfg: LmPriorConfig, captions: CaptionsConfig, geometry: str, fmt: str, size: int):
@@ -64,7 +71,7 @@ def image_caption_loss(model, tok, fmt: str, images, captions: list[str], batch_
     return total / len(captions)
 
 
-def run(cfg: LmPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path,
+def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
         vlm: VlmConfig, captions: CaptionsConfig) -> dict:
     import torch
 

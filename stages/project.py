@@ -18,15 +18,23 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from schemas.project import ProjectConfig
+from typing import Annotated, TypedDict
+from artifacts.view import Artifact
+from stages.common.inputs import Reads
 
-def partitions(cfg: ProjectConfig, inputs: Mapping) -> dict[str, str]:
+
+class Inputs(TypedDict):
+    """The typed view of what `project` reads (stages/common/inputs.py)."""
+    ingest: Annotated[Artifact, Reads("train", "val", "test")]
+
+def partitions(cfg: ProjectConfig, inputs: Inputs) -> dict[str, str]:
     ingest = inputs["ingest"]
     by_seq = _frames_by_seq(ingest)
     return {str(seq): _fingerprint(frames, ingest.outputs["geometry"])
             for seq, frames in sorted(by_seq.items())}
 
 
-def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
+def run_partition(cfg: ProjectConfig, inputs: Inputs, name: str, out: Path,
                   scratch: Path) -> dict:
     import numpy as np
 
@@ -83,7 +91,7 @@ def run_partition(cfg: ProjectConfig, inputs: Mapping, name: str, out: Path,
             "bad_frames": bad}
 
 
-def finalize(cfg: ProjectConfig, inputs: Mapping, parts: Mapping[str, tuple[Path, dict]],
+def finalize(cfg: ProjectConfig, inputs: Inputs, parts: Mapping[str, tuple[Path, dict]],
              out: Path) -> dict:
     import numpy as np
 

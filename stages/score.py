@@ -13,6 +13,19 @@ from artifacts.view import Artifact
 from schemas.score import ScoreConfig
 from stages.captioning import parse as parsing
 from stages.common.jsonl import InputError, read_jsonl, write_json, write_text
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `score` reads (stages/common/inputs.py); train (the prior
+    baseline) + the scored split; decode's captions unless `score.predictions`; the head's
+    predictions with `detect.enabled`."""
+    ingest: Annotated[Artifact, Reads("train", "val", "test")]
+    project: Annotated[Artifact, Reads("train", "val", "test")]
+    captions: Annotated[Artifact, Reads("train", "val", "test")]
+    decode: NotRequired[Artifact]
+    detect_predict: NotRequired[Artifact]
 
 _CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "n_objects",
                  "objects")
@@ -173,7 +186,7 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     return scores, gt, pred_objs, stats
 
 
-def run(cfg: ScoreConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
+def run(cfg: ScoreConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
     from stages.captioning.report import render
 
     cap_art = inputs["captions"]

@@ -19,12 +19,18 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
 from schemas.siglip_prior import SiglipPriorConfig
 from stages.common.progress import track
+from typing import Annotated, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `siglip_prior` reads (stages/common/inputs.py)."""
+    ingest: Annotated[Artifact, Reads("val")]
 
 RANGE_BANDS = 4  # equal bands over [0, fov_max_range_m]
 
@@ -73,7 +79,7 @@ def summary(tower, pixels, batch_size: int = 128):
     return torch.cat(out)
 
 
-def dataset_val(inputs: Mapping[str, Artifact], cfg: SiglipPriorConfig):
+def dataset_val(inputs: Inputs, cfg: SiglipPriorConfig):
     """(pixel values, object counts) of the dataset's val frames: for measuring transfer only."""
     import numpy as np
     import torch
@@ -91,7 +97,7 @@ def dataset_val(inputs: Mapping[str, Artifact], cfg: SiglipPriorConfig):
     return pixels, counts
 
 
-def run(cfg: SiglipPriorConfig, inputs: Mapping[str, Artifact], out: Path, scratch: Path) -> dict:
+def run(cfg: SiglipPriorConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
     import functools
     import json
 

@@ -14,9 +14,15 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from schemas.simulate import SimulateConfig, simulated_sequences
+from typing import TypedDict
 
 
-def partitions(cfg: SimulateConfig, inputs: Mapping) -> dict[str, str]:
+class Inputs(TypedDict):
+    """The typed view of what `simulate` reads (stages/common/inputs.py); nothing: it writes
+    K-RADAR trees from its config."""
+
+
+def partitions(cfg: SimulateConfig, inputs: Inputs) -> dict[str, str]:
     return {str(seq): "" for seq in simulated_sequences(cfg)}
 
 
@@ -34,12 +40,12 @@ def _simulate(out, geometry, seq, frames, seed, label_version, stride, extra, sc
                              frame_stride=stride, extra_frames=extra, scene=scene)
 
 
-def run_partition(cfg: SimulateConfig, inputs: Mapping, name: str, out: Path,
+def run_partition(cfg: SimulateConfig, inputs: Inputs, name: str, out: Path,
                   scratch: Path) -> dict:
     return _simulate(*_job(cfg, name, out))
 
 
-def run_partitions(cfg: SimulateConfig, inputs: Mapping, jobs: Mapping[str, tuple[Path, Path]],
+def run_partitions(cfg: SimulateConfig, inputs: Inputs, jobs: Mapping[str, tuple[Path, Path]],
                    done: Callable[[str, dict], None]) -> None:
     """Every pending sequence, `cfg.workers` at a time; `done` commits each as it finishes."""
     from stages.common.progress import track
@@ -60,7 +66,7 @@ def run_partitions(cfg: SimulateConfig, inputs: Mapping, jobs: Mapping[str, tupl
             done(futures[future], future.result())
 
 
-def finalize(cfg: SimulateConfig, inputs: Mapping, parts: Mapping[str, tuple[Path, dict]],
+def finalize(cfg: SimulateConfig, inputs: Inputs, parts: Mapping[str, tuple[Path, dict]],
              out: Path) -> dict:
     summaries = [s for _, s in parts.values()]
     return {"sequences": sorted(s["seq"] for s in summaries),

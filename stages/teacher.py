@@ -29,11 +29,20 @@ from stages.common.progress import track
 from stages.common.frames import read_frames, sensor_fault
 from stages.kradar.fingerprint import root_relative
 from stages.vlm.siglip import pooled_tokens, preprocess
+from typing import Annotated, NotRequired, TypedDict
+from stages.common.inputs import Reads
+
+
+class Inputs(TypedDict):
+    """The typed view of what `teacher` reads (stages/common/inputs.py); `teacher.splits`; the
+    demo SigLIP stand-in unless `teacher.model_path`."""
+    ingest: Annotated[Artifact, Reads("train", "val", "test")]
+    siglip_prior: NotRequired[Artifact]
 
 FRAME_CHUNK = 64  # frames per Zarr chunk: one writer (this partition) per chunk
 
 
-def _frames_by_seq(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, list[dict]]:
+def _frames_by_seq(cfg: TeacherConfig, inputs: Inputs) -> dict[str, list[dict]]:
     by_seq: dict[str, list[dict]] = {}
     for rec in read_frames(inputs["ingest"]):
         if rec["split"] in cfg.splits:
@@ -55,7 +64,7 @@ def _model_dir_stamp(model_path: str) -> tuple:
     return tuple(tuple(_file_stamp(p)) for p in files)
 
 
-def partitions(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, str]:
+def partitions(cfg: TeacherConfig, inputs: Inputs) -> dict[str, str]:
     """Sequence → digest of its frames' camera files (root-relative path and content), the
     teacher config and the model directory's files, so a retouched image or checkpoint
     recomputes its partitions and a re-simulated or moved tree does not."""
@@ -76,7 +85,7 @@ def partitions(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> dict[str, 
     return out
 
 
-def _prior_dir(cfg: TeacherConfig, inputs: Mapping[str, Artifact]) -> str | None:
+def _prior_dir(cfg: TeacherConfig, inputs: Inputs) -> str | None:
     """The demo's trained vision tower (`siglip_prior` input), unless a model path is set."""
     art = inputs.get("siglip_prior")
     return str(art.file("vision")) if art is not None and not cfg.model_path else None
@@ -111,7 +120,7 @@ def load_model(cfg_json: str, prior_dir: str | None = None):
     return model
 
 
-def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str, out: Path,
+def run_partition(cfg: TeacherConfig, inputs: Inputs, name: str, out: Path,
                   scratch: Path) -> dict:
     import numpy as np
     import torch
@@ -170,7 +179,7 @@ def run_partition(cfg: TeacherConfig, inputs: Mapping[str, Artifact], name: str,
             "bad_frames": bad}
 
 
-def finalize(cfg: TeacherConfig, inputs: Mapping[str, Artifact],
+def finalize(cfg: TeacherConfig, inputs: Inputs,
              parts: Mapping[str, tuple[Path, dict]], out: Path) -> dict:
     summaries = [s for _, s in parts.values()]
     if not summaries:

@@ -199,7 +199,7 @@ def _train(job: dict, ctx) -> None:
     import torch
     from torch.utils.data import DataLoader
 
-    from stages.training import ddp
+    from stages.training import ddp, optim
     from stages.training.checkpoint import save_checkpoint, training_state
     from stages.training.job import job_digest, rank_batches, resume, step_plan
     from stages.training.precision import autocast
@@ -244,8 +244,6 @@ def _train(job: dict, ctx) -> None:
         model.train()
         losses = []
         for x, y in loader:
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr * lr_factor(step, total, warmup)
             with autocast(precision):  # bf16 matmuls/convs where they pay (decision 0201)
                 pred = model(x)
             loss = alignment_loss(pred.float(), y)
@@ -256,12 +254,9 @@ def _train(job: dict, ctx) -> None:
                     f"align: loss {loss.item()} at step {step}: a batch holds a non-finite "
                     f"radar frame or teacher token that no bad-frame list names (re-run "
                     f"project/teacher with this code so their manifests list it){hint}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            ddp.average_gradients(params, ctx)
-            opt.step()
+            losses.append(optim.step(opt, loss, params, [cfg.lr * lr_factor(step, total, warmup)],
+                                     ctx=ctx))
             step += 1
-            losses.append(loss.item())
             if step % cfg.checkpoint_every == 0 and step % steps_per_epoch:
                 checkpoint()
         if ctx.is_main:

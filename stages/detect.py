@@ -128,7 +128,7 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     import torch
 
     from stages.nn.detr_head import SetCriterion
-    from stages.training import ddp
+    from stages.training import ddp, optim
     from stages.training.checkpoint import save_checkpoint, training_state
     from stages.training.job import job_digest, rank_batches, resume, step_plan
     from stages.training.schedule import warmup_then_cosine
@@ -186,19 +186,15 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
             encoder.eval()
         losses, t0 = [], time.perf_counter()
         for idx in mine_iter:
-            for g in opt.param_groups:
-                g["lr"] = g["base_lr"] * warmup_then_cosine(step, total, warmup)
             tgt = [targets["train"][i] for i in idx]
             # DETR's normalisation: the loss denominators of the whole global batch
             norm = ddp.mean_over_ranks(criterion.normalisers(tgt, cfg.n_queries), ctx)
             loss = criterion(head(train_mem(idx)), tgt, norm)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            ddp.average_gradients(params, ctx)
-            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
+            factor = warmup_then_cosine(step, total, warmup)
+            losses.append(optim.step(opt, loss, params,
+                                     [g["base_lr"] * factor for g in opt.param_groups],
+                                     ctx=ctx, clip=cfg.grad_clip))
             step += 1
-            losses.append(loss.item())
             if step % cfg.checkpoint_every == 0 and step % steps_per_epoch:
                 checkpoint()
         seconds = time.perf_counter() - t0

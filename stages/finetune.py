@@ -156,7 +156,7 @@ def train_job(job: dict) -> dict:
     """Train one job (in every rank under torchrun); rank 0 publishes the weights into `out`."""
     import torch
 
-    from stages.training import ddp
+    from stages.training import ddp, optim
     from stages.training.checkpoint import (load_checkpoint, optimizer_tensors, restore_optimizer,
                                            save_checkpoint, write_json_atomic)
     from stages.training.data import epoch_batches
@@ -212,8 +212,6 @@ def train_job(job: dict) -> dict:
         if i == 0 or step == start:  # a new epoch, or a resumed run's first step
             batches = epoch_batches(lengths, cfg.batch_size, cfg.seed, epoch, cfg.length_group)
         idx = batches[i][ctx.rank::ctx.world]
-        for g, lr in zip(opt.param_groups, base_lr):
-            g["lr"] = lr * warmup_capped_cosine(step, total, warmup)
         with autocast:
             loss = captioner(get(idx).to(dev), [targets[j] for j in idx])
             if cfg.length_group:
@@ -226,12 +224,9 @@ def train_job(job: dict) -> dict:
                 f"finetune: loss {loss.item()} at step {step}: a batch holds a non-finite input "
                 f"that no bad-frame list names (re-run project with this code so its manifest "
                 f"lists it)")
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        ddp.average_gradients(params, ctx)
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-        opt.step()
-        losses.append(loss.item())
+        factor = warmup_capped_cosine(step, total, warmup)
+        losses.append(optim.step(opt, loss, params, [lr * factor for lr in base_lr], ctx=ctx,
+                                 clip=cfg.grad_clip))
         tokens_seen += sum(len(captioner.prompt) + len(targets[j]) for j in idx)
         if (step + 1) % per_epoch == 0 and val_targets:
             # Teacher-forced caption loss on the val split after every epoch: the curve to

@@ -75,6 +75,7 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
         vlm: VlmConfig, captions: CaptionsConfig) -> dict:
     import torch
 
+    from stages.training import optim
     from stages.training.schedule import warmup_capped_cosine
     from stages.vlm.configs import small_config
     from stages.vlm.data import FORMATS, caption_format, read_captions, split
@@ -155,19 +156,15 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     model.train()
     what = "VLM pretraining on rendered scenes" if cfg.vision else "text-only pretraining"
     for step in track(range(cfg.steps), f"lm_prior: {what}"):
-        for g in opt.param_groups:
-            g["lr"] = cfg.lr * warmup_capped_cosine(step, cfg.steps, warmup)
         n_image = cfg.batch_size - n_text
         loss = 0.0
         if n_text:
             loss = text_loss(n_text) * (n_text / cfg.batch_size)
         if n_image:
             loss = loss + image_loss(n_image) * (n_image / cfg.batch_size)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        losses.append(loss.item())
+        losses.append(optim.step(opt, loss, params,
+                                 [cfg.lr * warmup_capped_cosine(step, cfg.steps, warmup)],
+                                 clip=1.0))
     seconds = time.perf_counter() - t0
 
     metrics = {}

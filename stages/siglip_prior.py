@@ -106,6 +106,7 @@ def run(cfg: SiglipPriorConfig, inputs: Inputs, out: Path, scratch: Path) -> dic
     from stages.kradar.camera_corpus import render_corpus
     from stages.vlm.siglip import pixel_values
     from stages.training.precision import autocast
+    from stages.training import optim
     from stages.training.schedule import warmup_capped_cosine
 
     if cfg.holdout >= cfg.corpus_size:
@@ -166,14 +167,9 @@ def run(cfg: SiglipPriorConfig, inputs: Inputs, out: Path, scratch: Path) -> dic
         if step % per_epoch == 0:
             order = torch.randperm(n_train, generator=gen)
         idx = order[(step % per_epoch) * cfg.batch_size:][:cfg.batch_size]
-        for g in opt.param_groups:
-            g["lr"] = cfg.lr * warmup_capped_cosine(step, total, warmup)
         loss = step_loss(idx)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        losses.append(loss.item())
+        losses.append(optim.step(opt, loss, params,
+                                 [cfg.lr * warmup_capped_cosine(step, total, warmup)], clip=1.0))
     train_s = time.perf_counter() - t1
     held = held_out()
     val_final = readout_loss(held)

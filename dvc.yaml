@@ -34,6 +34,8 @@ stages:
     - params.yaml:
       - ingest
     deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
     - schemas/ingest.py
@@ -41,6 +43,7 @@ stages:
     - stages/common/__init__.py
     - stages/common/frames.py
     - stages/common/heldout.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/ingest.py
     - stages/kradar/__init__.py
@@ -61,12 +64,15 @@ stages:
     - params.yaml:
       - project
     deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
     - schemas/project.py
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
@@ -101,6 +107,7 @@ stages:
     - stages/captions.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - .pipeline/refs/ingest.json
@@ -129,6 +136,7 @@ stages:
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py
     - stages/common/__init__.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
@@ -139,6 +147,8 @@ stages:
     - stages/kradar/weather.py
     - stages/lm_prior.py
     - stages/training/__init__.py
+    - stages/training/ddp.py
+    - stages/training/optim.py
     - stages/training/schedule.py
     - stages/vlm/__init__.py
     - stages/vlm/configs.py
@@ -170,6 +180,7 @@ stages:
     - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
@@ -180,6 +191,8 @@ stages:
     - stages/kradar/weather.py
     - stages/siglip_prior.py
     - stages/training/__init__.py
+    - stages/training/ddp.py
+    - stages/training/optim.py
     - stages/training/precision.py
     - stages/training/schedule.py
     - stages/vlm/__init__.py
@@ -203,6 +216,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
@@ -233,6 +247,7 @@ stages:
     - stages/align.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
@@ -248,7 +263,9 @@ stages:
     - stages/training/data.py
     - stages/training/ddp.py
     - stages/training/job.py
+    - stages/training/optim.py
     - stages/training/precision.py
+    - stages/training/probes.py
     - stages/training/schedule.py
     - stages/training/seed.py
     - .pipeline/refs/ingest.json
@@ -275,6 +292,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/finetune.py
@@ -291,6 +309,7 @@ stages:
     - stages/training/checkpoint.py
     - stages/training/data.py
     - stages/training/ddp.py
+    - stages/training/optim.py
     - stages/training/precision.py
     - stages/training/schedule.py
     - stages/training/seed.py
@@ -330,6 +349,7 @@ stages:
     - stages/__init__.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/decode.py
@@ -390,6 +410,7 @@ stages:
     - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/frames.py
+    - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/detection/__init__.py
     - stages/detection/metrics.py

@@ -225,7 +225,7 @@ def test_sweep_after_a_run_trains_nothing_and_adds_only_new_levels(built_test_st
     first = sweep("200,50")
     assert first["training_stages_ran"] == []
     assert first["stages_ran"] == {"simulate": 2, "ingest": 2, "project": 2, "captions": 2,
-                                   "decode": 2, "score": 2}
+                                   "decode": 2, "detect_predict": 2, "score": 2}
     assert first["models"] == {"radar": "present", "camera": "skipped"}
     result = json.loads((out / "sweep.json").read_text())
     assert (out / "sweep_fog.png").stat().st_size > 0
@@ -239,12 +239,14 @@ def test_sweep_after_a_run_trains_nothing_and_adds_only_new_levels(built_test_st
     assert set(radar["slope"]) >= {"value", "ci", "metric", "per"} and len(radar["slope"]["ci"]) == 2
     camera = result["models"]["camera"]
     assert camera["state"] == "skipped" and "finetune.encoder=camera" in camera["command"]
-    assert "retrain" in result["head"]["reason"]  # detect predicts inside its training stage
+    # detect_predict (decision 0140) applies the trained head to each level: swept, not skipped.
+    assert result["head"]["state"].startswith("in scores")
+    assert all("head" in r for r in radar["levels"])
 
     # A third level computes that level only; the other two are found by their keys.
     second = sweep("200,50,100")
     assert second["stages_ran"] == {"simulate": 1, "ingest": 1, "project": 1, "captions": 1,
-                                    "decode": 1, "score": 1}
+                                    "decode": 1, "detect_predict": 1, "score": 1}
     levels = json.loads((out / "sweep.json").read_text())["models"]["radar"]["levels"]
     assert [r["score_key"] for r in levels[:2]] == [r["score_key"] for r in radar["levels"]]
     # The refs still name the run the models came from (status and gc keep seeing it)...

@@ -157,6 +157,7 @@ finetune:
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
   precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
+  encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
   epochs: 6               # chosen on the val caption loss (docs/performance.md)
   batch_size: 16
   lr: 0.002

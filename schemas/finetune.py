@@ -20,6 +20,9 @@ class FinetuneConfig(Section):
     # float32: the demo LM (H = 128) trains 0.90x as fast under bf16 autocast (decision 0201);
     # auto: bf16 where the hardware has bf16 units. A bf16/fp16 `vlm.dtype` autocasts regardless.
     precision: Precision = "float32"
+    # The trainable encoder of the camera / radar_scratch baselines under bf16 autocast (the LM
+    # stays at `precision`): a ResNet-18 forward+backward is ~4x faster in bf16 on AMX.
+    encoder_precision: Precision = "float32"
     epochs: Epochs = 6  # demo: chosen by the val caption loss (docs/performance.md)
     batch_size: BatchSize = 16  # global batch (split over nproc ranks)
     lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4

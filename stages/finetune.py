@@ -83,7 +83,8 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
            "val_frame_ids": [r["frame_id"] for r in val], "val_captions": [r[fmt] for r in val],
            "out": str(out), "scratch": str(scratch),
            "excluded_frames": {"train": n_train_bad, "val": n_val_bad},
-           "precision": precision}
+           "precision": precision,
+           "encoder_precision": resolve_precision(cfg.encoder_precision, device())}
     if cfg.encoder == "radar":
         job["features"] = str(encode_radar(inputs, job["frame_ids"], scratch / "features.safetensors",
                                            precision))
@@ -141,7 +142,8 @@ def build_captioner(job: dict, trainable: bool):
         projector = Projector(encoder.dim, vlm["hidden_size"], norm)
         n_tokens = encoder.n_tokens
     projector.requires_grad_(True)
-    captioner = RadarCaptioner(lm, projector, tok, job["format"], n_tokens, encoder)
+    captioner = RadarCaptioner(lm, projector, tok, job["format"], n_tokens, encoder,
+                               job.get("encoder_precision", "float32"))
     return captioner.to(device()), tok
 
 

@@ -14,8 +14,9 @@ class RadarCaptioner(nn.Module):
     (camera baseline); a frozen radar encoder runs once beforehand and its tokens come in."""
 
     def __init__(self, lm: nn.Module, projector: nn.Module, tokenizer, fmt: str, n_tokens: int,
-                 encoder: nn.Module | None = None) -> None:
+                 encoder: nn.Module | None = None, encoder_precision: str = "float32") -> None:
         super().__init__()
+        self.encoder_precision = encoder_precision
         self.lm = lm
         self.projector = projector
         self.encoder = encoder
@@ -28,7 +29,10 @@ class RadarCaptioner(nn.Module):
         """Projected radar tokens (B, T, H) from encoder tokens, or from images when the encoder
         is part of the model."""
         if self.encoder is not None:
-            features = self.encoder(features)
+            with torch.autocast(features.device.type, torch.bfloat16,
+                                enabled=self.encoder_precision == "bfloat16"):
+                features = self.encoder(features)
+            features = features.float()
         return self.projector(features)
 
     def forward(self, features: Tensor, targets: list[list[int]]) -> Tensor:

@@ -147,3 +147,32 @@ def test_batched_greedy_equals_unbatched(tiny_vlm):
     assert batched == single
     assert all(len(r) <= 12 for r in batched)
     assert len({tuple(r) for r in batched}) > 1
+
+
+@pytest.mark.parametrize("precision,inner", [("float32", torch.float32),
+                                             ("bfloat16", torch.bfloat16)])
+def test_trainable_encoder_precision_autocasts_only_the_encoder(tiny_vlm, precision, inner):
+    """finetune.encoder_precision (decision 0202): the end-to-end encoder runs under bf16
+    autocast when asked, its tokens reach the projector in fp32 and gradients reach it."""
+    from stages.nn.projector import Projector
+    from stages.vlm.captioner import RadarCaptioner
+
+    seen = []
+
+    class Encoder(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = torch.nn.Linear(8, 512)
+
+        def forward(self, x):
+            y = self.lin(x)
+            seen.append(y.dtype)
+            return y
+
+    base, tok = _captioner(tiny_vlm[3])
+    enc = Encoder()
+    cap = RadarCaptioner(base.lm, Projector(512, 64), tok, "json", 4, enc, precision)
+    tokens = cap.tokens(torch.randn(2, 4, 8))
+    assert seen == [inner] and tokens.dtype == torch.float32
+    tokens.sum().backward()
+    assert enc.lin.weight.grad is not None and torch.isfinite(enc.lin.weight.grad).all()

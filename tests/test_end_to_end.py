@@ -146,10 +146,10 @@ def test_ingest_follows_the_content_of_kradar_files_not_their_path(first_run, tm
 
 
 @pytest.fixture(scope="module")
-def second_store(first_run, tmp_path_factory):
-    """The same config built again in a store at another path."""
-    store = tmp_path_factory.mktemp("elsewhere") / "deeper" / "store"
-    return store, _actions(_pipeline(store, "run", "-c", "test", "--until", "score", "--json"))
+def second_store(built_test_store):
+    """The same config built again in a store at another path (tests/conftest.py)."""
+    store, summary = built_test_store.twin
+    return store, {s["name"]: s for s in summary["stages"]}
 
 
 def _files(store: Path, keys: dict[str, str]) -> dict[str, bytes]:

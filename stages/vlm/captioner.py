@@ -29,8 +29,9 @@ class RadarCaptioner(nn.Module):
         """Projected radar tokens (B, T, H) from encoder tokens, or from images when the encoder
         is part of the model."""
         if self.encoder is not None:
-            with torch.autocast(features.device.type, torch.bfloat16,
-                                enabled=self.encoder_precision == "bfloat16"):
+            from stages.training.precision import autocast
+
+            with autocast(self.encoder_precision, features.device):
                 features = self.encoder(features)
             features = features.float()
         return self.projector(features)

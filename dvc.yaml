@@ -271,7 +271,6 @@ stages:
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json
     - .pipeline/refs/teacher.json
-    - .pipeline/refs/lm_prior.json
     outs:
     - .pipeline/refs/align.json:
         cache: false
@@ -407,6 +406,7 @@ stages:
     - stages/captioning/render.py
     - stages/captioning/report.py
     - stages/captioning/sectors.py
+    - stages/captioning/table1.py
     - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/frames.py

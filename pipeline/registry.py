@@ -155,7 +155,9 @@ STAGES: tuple[StageSpec, ...] = (
               enabled=_siglip_prior_enabled, reads=_splits("val")),
     StageSpec("teacher", "stages.teacher", _teacher_inputs, partitioned=True, per_sequence=True,
               reads=lambda cfg: tuple(cfg.teacher.splits)),
-    StageSpec("align", "stages.align", _with_lm_prior("ingest", "project", "teacher"),
+    # Not the LM prior: Stage 1 never runs the LM, so caption-format variants share one align
+    # (decision 0211); `vlm` for the projector's width.
+    StageSpec("align", "stages.align", _always("ingest", "project", "teacher"),
               extra_sections=("vlm",), reads=_splits(*TRAIN_VAL)),
     # The set-prediction head: trains on train, selects its epoch on val; detect_predict
     # predicts val (its threshold) and test, so a test edit reruns only the prediction.

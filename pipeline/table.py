@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from stages.captioning.table1 import fmt as _fmt
+from stages.captioning.table1 import metric_rows
+
 from .claims import HEAD_COLUMNS
 from .errors import ConfigError, PipelineError
 
@@ -55,12 +58,6 @@ PAPER_VARIANTS: tuple[Variant, ...] = (
             "5ch JSON, avg pool, radar encoder trained from scratch in Stage 2 (no Stage 1)"),
 )
 
-
-# (label, scores.json key, digits, higher is better) in the order of the paper's Table I.
-ROWS = (("Class F1", "f1", 3, True), ("Precision", "precision", 3, True),
-        ("Recall", "recall", 3, True), ("Range MAE (m)", "range_mae", 1, False),
-        ("Bearing acc.", "bearing_acc", 3, True), ("Azimuth MAE (°)", "azimuth_mae", 1, False),
-        ("Hallucination", "hallucination", 3, False))
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
 
@@ -188,19 +185,6 @@ def collect(req: TableRequest, variants: Sequence[Variant], *, run: bool = False
 
 # -- rendering -----------------------------------------------------------------------------------
 
-def _fmt(v: Any, digits: int) -> str:
-    return "—" if v is None else f"{v:.{digits}f}"
-
-
-def _best(values: list[Any], digits: int, higher: bool) -> set[int]:
-    """Indices of the best value (ties at the shown precision all win); none for < 2 values."""
-    shown = {i: round(v, digits) for i, v in enumerate(values) if v is not None}
-    if len(shown) < 2:
-        return set()
-    target = max(shown.values()) if higher else min(shown.values())
-    return {i for i, v in shown.items() if v == target}
-
-
 def prior_columns(results: Sequence[VariantResult]) -> list[tuple[str, dict[str, Any]]]:
     """(label, scores.json) whose `prior` baseline to show: one per distinct prior caption
     (in practice one per caption format), labelled by its format."""
@@ -245,13 +229,8 @@ def render_markdown(results: Sequence[VariantResult], req: TableRequest) -> str:
                   "| *format* | " + " | ".join(
                       [r.scores.get("format", "?") for r in present] +
                       [s.get("format", "?") for _, s in priors]) + " |"]
-        for label, key, digits, higher in ROWS:
-            values = [r.scores["overall"].get(key) for r in present]
-            best = _best(values, digits, higher)
-            cells = [f"**{_fmt(v, digits)}**" if i in best else _fmt(v, digits)
-                     for i, v in enumerate(values)]
-            cells += [_fmt(s["baselines"]["prior"].get(key), digits) for _, s in priors]
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines += metric_rows([r.scores["overall"] for r in present],
+                             [s["baselines"]["prior"] for _, s in priors])
         lines += ["| Frames | " + " | ".join(
                       [str(r.scores["overall"].get("n_frames")) for r in present] +
                       [str(s["baselines"]["prior"].get("n_frames")) for _, s in priors]) + " |",

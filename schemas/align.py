@@ -30,7 +30,8 @@ class AlignConfig(Section):
 class AlignOutputs(Outputs):
     # val_loss_initial, val_loss_final, val_loss_mean_baseline, probe_count_rmse,
     # probe_count_rmse_mean_baseline, probe_bus_truck_acc, token_norm_projector,
-    # token_norm_embedding (null without a VLM directory), and a few more
+    # token_norm_embedding (null unless vlm.path names a real VLM; decode reports the demo LM's),
+    # and a few more
     metrics: dict[str, float | None]
     excluded_frames: dict[str, int] = {}   # per split: masked for unreadable radar/camera data
     output_stride: int = 32           # what `output_stride` resolved to for the input shape

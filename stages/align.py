@@ -29,17 +29,16 @@ from schemas.vlm import VlmConfig
 from stages.common.progress import log, track
 from stages.common.frames import read_frames
 from stages.training.probes import embedding_norm, pooled_features, probe_labels, probe_metrics
-from typing import Annotated, NotRequired, TypedDict
+from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
 
 class Inputs(TypedDict):
-    """The typed view of what `align` reads (stages/common/inputs.py); the LM prior when the
-    VLM is the demo one."""
+    """The typed view of what `align` reads (stages/common/inputs.py). Not the demo's LM prior:
+    Stage 1 never runs the LM (decision 0211)."""
     ingest: Annotated[Artifact, Reads("train", "val")]
     project: Annotated[Artifact, Reads("train", "val")]
     teacher: Annotated[Artifact, Reads("train", "val")]
-    lm_prior: NotRequired[Artifact]
 
 SHUFFLE_WINDOW = 4  # Zarr chunks mixed per shuffle window (see stages.training.data)
 
@@ -272,14 +271,12 @@ def _train(job: dict, ctx) -> None:
 
 
 # ----------------------------------------------------------------------------- diagnostics
-def vlm_model_dir(inputs: Inputs, vlm: VlmConfig) -> Path | None:
-    """`vlm.path`, else the `lm_prior` artifact's `model/`, else None; checks H against it."""
-    if vlm.path:
-        path = Path(vlm.path)
-    elif "lm_prior" in inputs:
-        path = inputs["lm_prior"].file("model")
-    else:
+def vlm_model_dir(vlm: VlmConfig) -> Path | None:
+    """`vlm.path` (a real VLM), else None; checks H against it. The demo's `lm_prior` is not an
+    input (decision 0211): `decode` reports its embedding norm beside the projected tokens'."""
+    if not vlm.path:
         return None
+    path = Path(vlm.path)
     cfg_path = path / "config.json"
     if cfg_path.exists():
         conf = json.loads(cfg_path.read_text())
@@ -327,7 +324,7 @@ def run(cfg: AlignConfig, inputs: Inputs, out: Path, scratch: Path, *,
     from stages.training.job import train_to_final_checkpoint
 
     scratch, out = Path(scratch), Path(out)
-    vlm_dir = vlm_model_dir(inputs, vlm)
+    vlm_dir = vlm_model_dir(vlm)
     job = plan(cfg, inputs, scratch, vlm)
     tensors, meta = train_to_final_checkpoint(job, train, "stages.align", cfg.nproc, "align")
     model = build_model(job["model"])

@@ -1,20 +1,9 @@
 """report.md of the score stage: the paper's Table I layout, per weather, swap test, norms."""
 from __future__ import annotations
 
-# (label, key, digits) in the order of the paper's Table I.
-ROWS = (("Class F1", "f1", 3), ("Precision", "precision", 3), ("Recall", "recall", 3),
-        ("Range MAE (m)", "range_mae", 1), ("Bearing acc.", "bearing_acc", 3),
-        ("Azimuth MAE (°)", "azimuth_mae", 1), ("Hallucination", "hallucination", 3))
-
-
-def _fmt(v, digits: int) -> str:
-    return "—" if v is None else f"{v:.{digits}f}"
-
-
-def _ci(interval, digits: int) -> str:
-    if not interval or None in interval:
-        return ""
-    return f" [{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
+from .table1 import ci_text as _ci
+from .table1 import fmt as _fmt
+from .table1 import metric_rows
 
 
 def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
@@ -37,8 +26,7 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
         "the predictions. Metric definitions: docs/captions.md.", "",
         f"## Detection metrics (layout of the paper's Table I; model column: {pct} bootstrap CI)",
         "", "| | **This model** | **Prior baseline** |", "|---|---|---|"]
-    for label, key, d in ROWS:
-        lines.append(f"| {label} | {_fmt(o[key], d)}{_ci(ci.get(key), d)} | {_fmt(p[key], d)} |")
+    lines += metric_rows([o], [p], cis=[ci])
     ps = scores.get("parse_status", {})
     lines += [f"| Parse failures | {_fmt(o['parse_failure_rate'], 3)} "
               f"(ok {ps.get('ok', 0)}, partial {ps.get('partial', 0)}, "

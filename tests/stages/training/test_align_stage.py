@@ -111,9 +111,10 @@ def test_token_norm_of_the_vlm_embedding(tmp_path, artifacts_small):
                                                             rel=1e-5)
     assert probes.embedding_norm(None) is None
     (tmp_path / "config.json").write_text(json.dumps({"text_config": {"hidden_size": 16}}))
-    assert align.vlm_model_dir({}, VlmConfig(path=str(tmp_path), hidden_size=16)) == tmp_path
+    assert align.vlm_model_dir(VlmConfig(path=str(tmp_path), hidden_size=16)) == tmp_path
     with pytest.raises(ValueError, match="vlm.hidden_size is 128 but .* says hidden_size 16"):
-        align.vlm_model_dir({}, VlmConfig(path=str(tmp_path), hidden_size=128))
+        align.vlm_model_dir(VlmConfig(path=str(tmp_path), hidden_size=128))
+    assert align.vlm_model_dir(VlmConfig(hidden_size=16)) is None     # demo LM: not an input
 
 
 def _state(scratch: Path) -> dict:

@@ -154,7 +154,7 @@ def status(config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None
         print(json.dumps(report))
         return
     for s in report["stages"]:
-        print(f"{s['name']:<10} {s['state']:<8} {s['key'][:12]}")
+        print(f"{s['name']:<14} {s['state']:<8} {s['key'][:12]}")
         if explain:
             for c in s["causes"]:
                 print(f"    {c['kind']:<7} {c['detail']}")
@@ -326,7 +326,7 @@ def dag(config: ConfigOpt = None, set_: SetOpt = None,
         return
     loaded = load_config(config, set_ or [], model=table.config_model, default=table.profile)
     for name, inputs in enabled_stages(loaded.config, table).items():
-        print(f"{name:<10} <- {', '.join(inputs) if inputs else '(none)'}")
+        print(f"{name:<14} <- {', '.join(inputs) if inputs else '(none)'}")
 
 
 @app.command()
@@ -334,7 +334,9 @@ def dag(config: ConfigOpt = None, set_: SetOpt = None,
 def table(
     variant: Annotated[Optional[list[str]], typer.Option(
         "--variant", help="NAME:key=value,key=value (repeatable; default: the paper's five "
-                          "Table I configurations).")] = None,
+                          "Table I configurations, the two ablations claims C6/C7 rest on "
+                          "(5ch-json-nonorm, 5ch-json-noalign), and the 5ch/66ch head "
+                          "columns from the detect stage).")] = None,
     run_: Annotated[bool, typer.Option("--run", help="Compute missing variants through "
                                                      "`score` first.")] = False,
     out: Annotated[Path, typer.Option(help="Directory for table1.md, table1.json and "

@@ -65,7 +65,7 @@ class Runner:
             result = self._stage(self.plans[name], runnable=name in to_run)
             result.seconds = time.perf_counter() - started
             self.results.append(result)
-            self.echo(f"  {name:<10} {result.action:<8} {result.key[:12]}  "
+            self.echo(f"  {name:<14} {result.action:<8} {result.key[:12]}  "
                       f"{result.seconds:6.2f}s{_parts_text(result.partitions)}")
         return self.results
 
@@ -112,7 +112,7 @@ class Runner:
         lock = self.store.lock(stage, key)
 
         def waiting(owner: dict[str, Any]) -> None:
-            self.echo(f"  {stage:<10} waiting  (another run holds it: pid {owner.get('pid')} "
+            self.echo(f"  {stage:<14} waiting  (another run holds it: pid {owner.get('pid')} "
                       f"on {owner.get('host')})")
 
         lock.acquire(on_wait=waiting)

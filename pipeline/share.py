@@ -53,7 +53,7 @@ def push(store: Store, remote: Remote, only: list[str] | None, partitions: list[
             continue
         key = ref["key"]
         if not store.has(stage, key):
-            echo(f"  {stage:<12} {key[:12]} skipped (not in the local store)")
+            echo(f"  {stage:<14} {key[:12]} skipped (not in the local store)")
             report.append({"stage": stage, "key": key, "state": "absent locally"})
             continue
         n = remote.push(store, stage, key, partitions=partitions)
@@ -61,7 +61,7 @@ def push(store: Store, remote: Remote, only: list[str] | None, partitions: list[
         if not partial:
             remote.write_ref(stage, key)
         state = "present" if n["skipped"] else ("partitions pushed" if partial else "pushed")
-        echo(f"  {stage:<12} {key[:12]} {state}"
+        echo(f"  {stage:<14} {key[:12]} {state}"
              + ("" if n["skipped"] else f" ({n['files']} files, {_mb(n['bytes'])})"))
         report.append({"stage": stage, "key": key, "state": state, "files": n["files"],
                        "bytes": n["bytes"]})
@@ -87,7 +87,7 @@ def pull(store: Store, remote: Remote, keys: Mapping[str, str], only: list[str] 
                 f"partitions pulled ({counts['restored']} fetched, {counts['cached']} local)")
         else:
             state = "not on remote"
-        echo(f"  {stage:<12} {key[:12]} {state}")
+        echo(f"  {stage:<14} {key[:12]} {state}")
         report.append({"stage": stage, "key": key, "state": state})
     return {"stages": report, "files": remote.stats.files, "bytes": remote.stats.bytes,
             "seconds": round(time.perf_counter() - started, 3)}

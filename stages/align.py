@@ -51,6 +51,7 @@ def plan(cfg: AlignConfig, inputs: Inputs, scratch: Path,
     from stages.nn.radar_encoder import auto_output_stride
     from stages.training.precision import resolve as resolve_precision
     from stages.training.data import bad_frames, load_stats, usable
+    from stages.vlm.sensors import device
 
     frames = read_frames(inputs["ingest"])
     project, teacher = inputs["project"], inputs["teacher"]
@@ -120,7 +121,7 @@ def plan(cfg: AlignConfig, inputs: Inputs, scratch: Path,
             "head": {"hidden": vlm.hidden_size, "teacher_dim": teacher_dim},
         },
         "n_tokens": n_tokens, "scratch": str(scratch),
-        "precision": resolve_precision(cfg.precision),  # what `auto` is on this machine
+        "precision": resolve_precision(cfg.precision, device()),  # `auto` on this machine
     }
 
 
@@ -169,11 +170,13 @@ def mean_loss(model, dataset, batch_size: int, predict=None, precision: str = "f
     from stages.training.precision import autocast
 
     model.eval()
+    dev = next(model.parameters()).device
     total, n = 0.0, 0
     with torch.no_grad():
         for x, y in DataLoader(dataset, batch_size=batch_size):
+            x, y = x.to(dev), y.to(dev)
             if predict is None:
-                with autocast(precision):
+                with autocast(precision, dev):
                     pred = model(x)
             else:
                 pred = predict(y)
@@ -203,12 +206,14 @@ def _train(job: dict, ctx) -> None:
     from stages.training.job import job_digest, rank_batches, resume, step_plan
     from stages.training.precision import autocast
     from stages.training.seed import seed_everything
+    from stages.vlm.sensors import device
 
     cfg = AlignConfig.model_validate(job["cfg"])
     precision = job["precision"]
     scratch = Path(job["scratch"])
     seed_everything(cfg.seed)
-    model = build_model(job["model"])
+    dev = device()  # the rank's GPU when there is one (paper profile), else the CPU
+    model = build_model(job["model"]).to(dev)
     if ctx.world > 1:
         ddp.convert_batchnorm(model)
     params = list(model.parameters())
@@ -243,7 +248,8 @@ def _train(job: dict, ctx) -> None:
         model.train()
         losses = []
         for x, y in loader:
-            with autocast(precision):  # bf16 matmuls/convs where they pay (decision 0201)
+            x, y = x.to(dev, non_blocking=True), y.to(dev, non_blocking=True)
+            with autocast(precision, dev):  # bf16 matmuls/convs where they pay (decision 0201)
                 pred = model(x)
             loss = alignment_loss(pred.float(), y)
             if not torch.isfinite(loss):
@@ -303,7 +309,7 @@ def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
         mean_target += y.double().sum(0)
     mean_target = (mean_target / len(train_set)).float()
     baseline = mean_loss(model, val_set, cfg.batch_size,
-                         predict=lambda y: mean_target.expand_as(y))
+                         predict=lambda y: mean_target.to(y.device).expand_as(y))
 
     model.eval()
     f_train, _ = pooled_features(model.encoder, model.projector, train_set, cfg.batch_size)
@@ -322,6 +328,7 @@ def run(cfg: AlignConfig, inputs: Inputs, out: Path, scratch: Path, *,
         vlm: VlmConfig) -> dict:
     from stages.training.checkpoint import save_align
     from stages.training.job import train_to_final_checkpoint
+    from stages.vlm.sensors import device
 
     scratch, out = Path(scratch), Path(out)
     vlm_dir = vlm_model_dir(vlm)
@@ -329,6 +336,7 @@ def run(cfg: AlignConfig, inputs: Inputs, out: Path, scratch: Path, *,
     tensors, meta = train_to_final_checkpoint(job, train, "stages.align", cfg.nproc, "align")
     model = build_model(job["model"])
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    model.to(device())                   # the probes' feature passes, on the GPU if any
     metrics = {"val_loss_initial": meta["val_loss_initial"],
                "val_loss_final": meta["history"][-1]["val_loss"],
                "train_loss_final": meta["history"][-1]["train_loss"],
@@ -338,6 +346,7 @@ def run(cfg: AlignConfig, inputs: Inputs, out: Path, scratch: Path, *,
               "stats": {"mean": job["stats"]["mean"], "std": job["stats"]["std"]},
               "align": job["cfg"], "steps": meta["step"], "history": meta["history"],
               "metrics": metrics}
+    model.cpu()
     save_align(out, model.encoder, model.projector, model.head, config)
     return {"metrics": metrics, "excluded_frames": job["excluded_frames"],
             "channels": job["model"]["encoder"]["in_channels"],

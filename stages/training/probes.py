@@ -78,12 +78,13 @@ def pooled_features(encoder, projector, dataset, batch_size: int):
     import torch
     from torch.utils.data import DataLoader
 
+    dev = next(encoder.parameters()).device
     pooled, norms = [], []
     with torch.no_grad():
         for x, _ in DataLoader(dataset, batch_size=batch_size):
-            tokens = encoder(x)
-            pooled.append(tokens.mean(1).double().numpy())
-            norms.append(torch.linalg.vector_norm(projector(tokens), dim=-1).flatten())
+            tokens = encoder(x.to(dev))
+            pooled.append(tokens.mean(1).double().cpu().numpy())
+            norms.append(torch.linalg.vector_norm(projector(tokens), dim=-1).flatten().cpu())
     return np.concatenate(pooled), float(torch.cat(norms).mean())
 
 

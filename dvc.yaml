@@ -268,6 +268,9 @@ stages:
     - stages/training/probes.py
     - stages/training/schedule.py
     - stages/training/seed.py
+    - stages/vlm/__init__.py
+    - stages/vlm/features.py
+    - stages/vlm/sensors.py
     - .pipeline/refs/ingest.json
     - .pipeline/refs/project.json
     - .pipeline/refs/teacher.json

@@ -178,6 +178,11 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
                                             "per_weather": prior_ci["per_weather"]}}
         scores["vs_prior"] = metrics.paired_difference(stats, prior_stats, weather, seq,
                                                        cfg.bootstrap, cfg.seed, cfg.ci_level)
+        # Range / azimuth error, model − prior on the same resampled sequences (< 0: the
+        # model's error is smaller); the issue-12 question "does it see *where* objects are?"
+        scores["vs_prior_mae"] = {m: metrics.paired_difference(
+            stats, prior_stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level, metric=m)
+            for m in ("range_mae", "azimuth_mae")}
     scores["format"] = fmt
     status = [MISSING if m else NO_INPUT if a else r.status
               for r, m, a in zip(results, missing, absent)]

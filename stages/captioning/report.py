@@ -38,6 +38,7 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
                 if ps.get("missing") else []),
               *_prior_note(scores.get("prior_definition")), "",
               *_versus_prior(o.get("f1"), p.get("f1"), scores.get("vs_prior"), pct),
+              *_errors_versus_prior(scores.get("vs_prior_mae"), pct),
               "## Per weather", "",
               "| Weather | Sequences | Frames | F1 | Precision | Recall | Range MAE | "
               "Bearing acc. | Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
@@ -108,6 +109,25 @@ def _versus_prior(f1, prior_f1, paired: dict | None, pct: str) -> list[str]:
     return [f"> **WARNING — NOT DISTINGUISHABLE FROM THE PRIOR.** {line}: on these frames the "
             "model is not reliably better than always predicting the most frequent train "
             "caption pattern.", ""]
+
+
+def _errors_versus_prior(paired: dict | None, pct: str) -> list[str]:
+    """Range / azimuth MAE, model − prior, by the paired CI (`scores["vs_prior_mae"]`): lower
+    is better, so the model localises better only when the whole interval lies below 0."""
+    lines = []
+    for key, label, unit in (("range_mae", "Range MAE", " m"), ("azimuth_mae", "Azimuth MAE", "°")):
+        d = (paired or {}).get(key) or {}
+        if d.get("diff") is None:
+            continue
+        lo, hi = d.get("ci") or (None, None)
+        text = f"{label} model − prior = **{d['diff']:+.1f}{unit}**"
+        if lo is None or hi is None:
+            lines.append(f"* {text} (no CI).")
+            continue
+        verdict = ("below the prior's" if hi < 0 else "above the prior's" if lo > 0
+                   else "not distinguishable from the prior's")
+        lines.append(f"* {text} (paired {pct} CI [{lo:+.1f}, {hi:+.1f}]): {verdict}.")
+    return lines + [""] if lines else []
 
 
 def _swap_section(swap: dict | None) -> list[str]:

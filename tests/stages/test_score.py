@@ -125,6 +125,11 @@ def test_score_end_to_end(fixture, tmp_path):
     assert prior["range_mae"] == pytest.approx((2 + 1 + 4 + 7) / 4)  # sedans at 8, 11, 14, 17 m
     lo, hi = s["ci"]["overall"]["f1"]
     assert lo <= s["overall"]["f1"] <= hi
+    # range error, model - prior, paired: the model is exact, the prior 3.5 m off on average
+    rng = s["vs_prior_mae"]["range_mae"]
+    assert rng["diff"] == pytest.approx(-3.5) and rng["ci"][1] < 0
+    assert s["vs_prior_mae"]["azimuth_mae"]["diff"] == pytest.approx(
+        s["overall"]["azimuth_mae"] - prior["azimuth_mae"])
     assert s["swap_test"]["changed_fraction_zeros"] == 0.0
     assert s["swap_test"]["changed_fraction_noise"] == 1.0 and s["swap_test"]["f1_noise"] == 0.0
     assert s["swap_test"]["verdict_zeros"] == "ignores the radar"
@@ -142,6 +147,7 @@ def test_score_end_to_end(fixture, tmp_path):
     assert "fewer than 3 sequences" in report
     assert "| heavy_snow |" in report and "ratio: **60.00**" in report
     assert "(sedan: 3 of 4 train frames)" in report and "empty caption: 25.0%" in report
+    assert "Range MAE model − prior = **-3.5 m**" in report and "below the prior's" in report
 
     from PIL import Image
     for name in ("weather.png", "qualitative.png"):
@@ -287,6 +293,21 @@ def test_report_judges_the_model_against_the_prior_by_the_paired_ci():
     assert "BELOW THE PRIOR" in _versus_prior(0.3, 0.5, paired(-0.3, -0.1), "95%")[0]
     assert "+0.200" in _versus_prior(0.7, 0.5, None, "95%")[0]
     assert _versus_prior(None, 0.5, None, "95%") == []
+
+
+def test_report_judges_the_errors_against_the_prior_by_the_paired_ci():
+    from stages.captioning.report import _errors_versus_prior
+
+    def paired(diff, lo, hi):
+        return {"diff": diff, "ci": [lo, hi]}
+
+    lines = _errors_versus_prior({"range_mae": paired(-4.0, -6.0, -2.0),
+                                  "azimuth_mae": paired(1.0, -0.5, 2.5)}, "95%")
+    assert "below the prior's" in lines[0] and "not distinguishable" in lines[1]
+    assert "above the prior's" in _errors_versus_prior(
+        {"range_mae": paired(3.0, 1.0, 5.0)}, "95%")[0]
+    assert _errors_versus_prior({"azimuth_mae": {"diff": None, "ci": [None, None]}}, "95%") == []
+    assert _errors_versus_prior(None, "95%") == []
 
 
 def test_paired_difference_is_tighter_than_comparing_two_intervals():

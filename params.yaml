@@ -102,18 +102,19 @@ align:
 
 detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
   enabled: false          # true: train it and score it beside the captions (decisions 0190, 0192)
-  features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4)
+  features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4) | fine (layer1-4)
+  local: stem             # none | stem | layer1: the finer map the box read-out samples (decision 0193)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128
   n_queries: 24
-  layers: 3
+  layers: 2               # decision 0193
   heads: 4
   ffn: 256
   dropout: 0.0
-  epochs: 8               # 8 x 75 steps: the stage's 2-minute budget (decision 0192)
-  batch_size: 32
-  lr: 0.0005
+  epochs: 8               # 8 x 37 steps of 64: the stage's 2-minute budget (decisions 0192, 0193)
+  batch_size: 64
+  lr: 0.001
   weight_decay: 0.0001
   warmup_frac: 0.05
   grad_clip: 1.0

@@ -15,24 +15,28 @@ Weight = Annotated[float, Field(gt=0, le=1000)]     # loss weights
 
 
 class DetectConfig(Section):
-    # Off in the demo by default until measured on val against the VLM (decisions 0190, 0192);
+    # Off in the demo by default (decisions 0190, 0192; 0193 has the val figures vs the VLM);
     # the test profile and `pipeline table`'s head columns enable it.
     enabled: bool = False
     # Memory the head attends to: map = layer4 cells before pooling; tokens = the pooled radar
-    # tokens the VLM sees (before the projector); pyramid = layer2 + layer3 + layer4 cells.
+    # tokens the VLM sees (before the projector); pyramid = layer2 + layer3 + layer4 cells; fine =
+    # layer1 + the pyramid (layer1 has 4x layer2's cells: finer reference points).
     # Chosen on the val split (decision 0190).
-    features: Literal["map", "tokens", "pyramid"] = "pyramid"
+    features: Literal["map", "tokens", "pyramid", "fine"] = "pyramid"
+    # A finer encoder map the box read-out samples around each query's reference point (not
+    # attended to): stem = conv1's stride-2 map, layer1 = stride 4 (decision 0193).
+    local: Literal["none", "stem", "layer1"] = "stem"
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128
     n_queries: Small = 24                # at most this many objects per frame
-    layers: Small = 3
+    layers: Small = 2                    # decoder layers (decision 0193)
     heads: Small = 4
     ffn: Width = 256
     dropout: float = Field(0.0, ge=0, lt=1)
-    epochs: Epochs = 8                   # 600 demo steps: the 2-minute budget (decision 0192)
-    batch_size: BatchSize = 32           # global batch (split over nproc ranks)
-    lr: LearningRate = 5e-4
+    epochs: Epochs = 8                   # 296 demo steps: the 2-min budget (decisions 0192, 0193)
+    batch_size: BatchSize = 64           # global batch (split over nproc ranks)
+    lr: LearningRate = 1e-3
     weight_decay: Decay = 1e-4
     warmup_frac: Fraction = 0.05
     grad_clip: Weight = 1.0

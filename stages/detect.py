@@ -31,7 +31,7 @@ from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
                                    build_head, check_objects, encode_target, load_encoder,
-                                   one_thread, radar_frame_ids, radar_set, radar_stats,
+                                   one_thread, radar_axes, radar_frame_ids, radar_set, radar_stats,
                                    target_objects, trainable)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
@@ -85,7 +85,8 @@ def job_memories(job: dict, encoder) -> dict[str, Memory]:
     """The train and val `Memory` of a job."""
     cfg = DetectConfig.model_validate(job["cfg"])
     return {s: Memory(radar_set(Path(job["project_dir"]), job["ids"][s], job["stats"]),
-                      encoder, cfg.features, cfg.batch_size, not cfg.finetune_encoder, s)
+                      encoder, cfg.features, cfg.batch_size, not cfg.finetune_encoder, s,
+                      cfg.local)
             for s in SPLITS}
 
 
@@ -141,7 +142,8 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     train_mem, val_mem = memories["train"], memories["val"]
     encoder = train_mem.encoder
     seed_everything(cfg.seed)           # after loading the encoder (its build draws numbers)
-    head = build_head(cfg, encoder, tuple(train_mem.radar.frame_shape[1:]))
+    head = build_head(cfg, encoder, tuple(train_mem.radar.frame_shape[1:]),
+                      radar_axes(train_mem.radar))
     model = trainable(cfg, encoder, head)
     for p in encoder.parameters():
         p.requires_grad_(cfg.finetune_encoder)
@@ -153,7 +155,8 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
                        "base_lr": cfg.encoder_lr})
     params = [p for g in groups for p in g["params"]]
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
-    criterion = SetCriterion(len(CLASSES), cfg.w_class, cfg.w_l1, cfg.eos_coef)
+    criterion = SetCriterion(len(CLASSES), cfg.w_class, cfg.w_l1, cfg.eos_coef,
+                             n_cells=sum(head.level_cells))
     steps_per_epoch, total, warmup = step_plan(len(train_mem), cfg.batch_size, cfg.epochs,
                                                cfg.warmup_frac, "detect")
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,
@@ -244,7 +247,8 @@ def _run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path,
     print(f"detect: {t2 - t0:.1f} s: plan + features {t1 - t0:.1f} s, training {t2 - t1:.1f} s "
           f"({meta['step']} steps)", file=sys.stderr)
 
-    head = build_head(cfg, encoder, tuple(mems["val"].radar.frame_shape[1:]))
+    head = build_head(cfg, encoder, tuple(mems["val"].radar.frame_shape[1:]),
+                      radar_axes(mems["val"].radar))
     model = trainable(cfg, encoder, head)
     model.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("best.")})
     save_tensors_atomic(out / HEAD_FILE, dict(model.state_dict()))

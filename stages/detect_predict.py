@@ -30,7 +30,8 @@ from schemas.detect_predict import DetectPredictConfig
 from stages.common.frames import read_frames
 from stages.detection.head import (CONFIG_FILE, HEAD_FILE, Memory, build_head, caption_text,
                                    check_objects, load_encoder, one_thread, predict,
-                                   radar_frame_ids, radar_set, radar_stats, trainable)
+                                   radar_axes, radar_frame_ids, radar_set, radar_stats,
+                                   trainable)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -81,8 +82,9 @@ def choose_threshold(frames, dets, captions: CaptionsConfig) -> tuple[float, dic
     return best
 
 
-def load_head(detect: Artifact, align: Artifact, input_shape: tuple[int, int]):
-    """(encoder, head, head config) of a `detect` artifact over its `align` encoder."""
+def load_head(detect: Artifact, align: Artifact, radar):
+    """(encoder, head, head config) of a `detect` artifact over its `align` encoder, for the
+    geometry of `radar` (a RadarFrames set)."""
     from safetensors.torch import load_file
 
     saved = json.loads(detect.file(CONFIG_FILE).read_text())
@@ -91,7 +93,7 @@ def load_head(detect: Artifact, align: Artifact, input_shape: tuple[int, int]):
                          f"{saved['align_key'][:12]}, not on this run's {align.key[:12]}")
     cfg = DetectConfig.model_validate(saved["detect"])
     encoder = load_encoder(align.path)
-    head = build_head(cfg, encoder, input_shape)
+    head = build_head(cfg, encoder, tuple(radar.frame_shape[1:]), radar_axes(radar))
     trainable(cfg, encoder, head).load_state_dict(load_file(str(detect.file(HEAD_FILE))))
     return encoder, head, cfg
 
@@ -123,13 +125,13 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
         raise ValueError("detect_predict: no val frames with radar data in the project "
                          "artifact (the threshold is chosen on val; check ingest.split)")
     stats = radar_stats(inputs["align"].path)
-    shape = tuple(radar_set(inputs["project"].path, ids["val"][:1], stats).frame_shape[1:])
-    encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"], shape)
+    encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"],
+                                        radar_set(inputs["project"].path, ids["val"][:1], stats))
     results = {}
     for s in SPLITS:
         if ids[s]:
             memory = Memory(radar_set(inputs["project"].path, ids[s], stats), encoder,
-                            head_cfg.features, cfg.batch_size, True, s)
+                            head_cfg.features, cfg.batch_size, True, s, head_cfg.local)
             results[s] = predict(head, memory, cfg.batch_size)
     t1 = time.perf_counter()
 

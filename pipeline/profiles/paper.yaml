@@ -44,6 +44,10 @@ align:
   lr: 0.001
   workers: 4
 
+detect:
+  local: layer1   # stride 4 (64 x 27 cells, 1.85 m x 4 deg as the demo's stem map); conv1's
+                  # 128 x 54 x 64 map would be 1.7 MB a frame in the frozen cache (decision 0193)
+
 finetune:
   encoder: radar
   lora_r: 16

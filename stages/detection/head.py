@@ -60,15 +60,58 @@ def radar_frame_ids(project) -> set[str]:
 
 
 # ----------------------------------------------------------------------------- model pieces
-def memory_levels(encoder, x, features: str) -> list:
-    """The encoder features the head reads, as a list of (B, cells, channels) levels."""
-    if features == "tokens":
-        return [encoder(x)]
+def memory_maps(encoder, x, features: str, local: str = "none") -> list:
+    """The encoder features the head reads: (B, C, h, w) maps, or (B, T, C) pooled tokens;
+    with `local` (stem: conv1's stride-2 map, layer1: stride 4) that map last."""
     b = encoder.backbone
-    l2 = encoder.pos_embed(b.layer2(b.layer1(b.stem(x))))
+    c1 = b.relu(b.bn1(b.conv1(x)))
+    l1 = b.layer1(b.maxpool(c1))
+    extra = {"none": [], "stem": [c1], "layer1": [l1]}[local]
+    if features == "tokens":
+        return [encoder(x)] + extra
+    l2 = encoder.pos_embed(b.layer2(l1))
     l3 = b.layer3(l2)
     l4 = b.layer4(l3)
-    return [m.flatten(2).transpose(1, 2) for m in ((l4,) if features == "map" else (l2, l3, l4))]
+    return {"map": [l4], "pyramid": [l2, l3, l4], "fine": [l1, l2, l3, l4]}[features] + extra
+
+
+def memory_levels(encoder, x, features: str, local: str = "none") -> list:
+    """The encoder features the head reads, as a list of (B, cells, channels) levels."""
+    return [m if m.ndim == 3 else m.flatten(2).transpose(1, 2)
+            for m in memory_maps(encoder, x, features, local)]
+
+
+def radar_axes(radar) -> tuple:
+    """(range_m, azimuth_deg) of the bins of a `RadarFrames` set (its first partition's
+    radar.zarr coordinates, as `project` writes them)."""
+    import numpy as np
+
+    from stages.kradar.zarr_io import open_group
+
+    path = radar._path(radar._loc[0][0]) if len(radar) else None
+    group = open_group(path) if path is not None else {}
+    if "range_m" not in group or "azimuth_deg" not in group:
+        raise ValueError(f"{path}: no range_m / azimuth_deg coordinate arrays (the detection "
+                         f"head places its reference points with them; re-run `project`)")
+    return (np.asarray(group["range_m"][:], np.float64),
+            np.asarray(group["azimuth_deg"][:], np.float64))
+
+
+def cell_refs(shapes: list[tuple[int, int]], axes: tuple, input_shape: tuple[int, int]):
+    """(sum h·w, 2) normalised (range/R, azimuth/A) centres of the cells of (h, w) maps that
+    cover an `input_shape` (range, azimuth) grid with bin coordinates `axes`, row-major."""
+    import numpy as np
+    import torch
+
+    rows = []
+    for h, w in shapes:
+        r_idx = (np.arange(h) + 0.5) * input_shape[0] / h - 0.5
+        a_idx = (np.arange(w) + 0.5) * input_shape[1] / w - 0.5
+        r = np.interp(r_idx, np.arange(len(axes[0])), axes[0]) / SCALES["range_m"]
+        a = np.interp(a_idx, np.arange(len(axes[1])), axes[1]) / SCALES["azimuth_deg"]
+        rr, aa = np.meshgrid(r, a, indexing="ij")
+        rows.append(np.stack([rr.ravel(), aa.ravel()], axis=1))
+    return torch.from_numpy(np.concatenate(rows).astype(np.float32))
 
 
 def load_encoder(align_dir: Path):
@@ -78,18 +121,35 @@ def load_encoder(align_dir: Path):
     return encoder
 
 
-def build_head(cfg, encoder, input_shape: tuple[int, int]):
-    """A fresh `DetrHead` for `cfg` (a DetectConfig) over `encoder`'s memory at `input_shape`."""
+def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
+    """A fresh `DetrHead` for `cfg` (a DetectConfig) over `encoder`'s memory at `input_shape`,
+    whose bins have coordinates `axes` = (range_m, azimuth_deg) (`radar_axes`)."""
     import torch
 
     from stages.nn.detr_head import DetrHead
 
+    if (len(axes[0]), len(axes[1])) != tuple(input_shape):
+        raise ValueError(f"radar axes have {len(axes[0])} x {len(axes[1])} bins, the frames "
+                         f"{tuple(input_shape)}")
     with torch.no_grad():
-        levels = memory_levels(encoder.eval(), torch.zeros(1, encoder.in_channels, *input_shape),
-                               cfg.features)
+        maps = memory_maps(encoder.eval(), torch.zeros(1, encoder.in_channels, *input_shape),
+                           cfg.features, cfg.local)
+    local = None
+    if cfg.local != "none":
+        fmap, maps = maps[-1], maps[:-1]
+        local = (fmap.shape[1], tuple(fmap.shape[2:]),
+                 cell_refs([tuple(fmap.shape[2:])], axes, input_shape))
+    # a pooled token sits at its grid cell's centre (the grid pool), else the map's centre
+    grid = getattr(encoder.pool, "grid", (1, 1))
+    shapes = [tuple(m.shape[2:]) if m.ndim == 4 else grid for m in maps]
+    refs = cell_refs(shapes, axes, input_shape)
+    if len(refs) != sum(m.shape[1] if m.ndim == 3 else m.shape[2] * m.shape[3] for m in maps):
+        refs = refs.mean(0, keepdim=True).expand(maps[0].shape[1], 2)
+    levels = [m if m.ndim == 3 else m.flatten(2).transpose(1, 2) for m in maps]
     return DetrHead([x.shape[2] for x in levels], [x.shape[1] for x in levels], len(CLASSES),
-                    d_model=cfg.d_model, n_queries=cfg.n_queries, layers=cfg.layers,
-                    heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout)
+                    refs, SCALES["azimuth_deg"], d_model=cfg.d_model, n_queries=cfg.n_queries,
+                    layers=cfg.layers, heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout,
+                    local=local)
 
 
 def trainable(cfg, encoder, head):
@@ -118,7 +178,8 @@ def radar_set(project_dir: Path, frame_ids: list[str], stats: dict):
     return RadarFrames(Path(project_dir), frame_ids, stats)
 
 
-def cached_memory(encoder, radar, features: str, batch_size: int, label: str) -> list:
+def cached_memory(encoder, radar, features: str, batch_size: int, label: str,
+                  local: str = "none") -> list:
     """Frozen-encoder features of every frame of `radar`, one tensor per level."""
     import torch
     from torch.utils.data import DataLoader
@@ -128,7 +189,7 @@ def cached_memory(encoder, radar, features: str, batch_size: int, label: str) ->
     with torch.no_grad():
         for x in track(DataLoader(radar, batch_size=batch_size), f"detect features {label}",
                        total=math.ceil(len(radar) / batch_size)):
-            parts.append(memory_levels(encoder, x, features))
+            parts.append(memory_levels(encoder, x, features, local))
     return [torch.cat([p[i] for p in parts]) for i in range(len(parts[0]))] if parts else []
 
 
@@ -137,8 +198,8 @@ class Memory:
     (computed once, on first use), or computed per batch (a fine-tuned encoder)."""
 
     def __init__(self, radar, encoder, features: str, batch_size: int, frozen: bool,
-                 label: str) -> None:
-        self.radar, self.encoder, self.features = radar, encoder, features
+                 label: str, local: str = "none") -> None:
+        self.radar, self.encoder, self.features, self.local = radar, encoder, features, local
         self.label, self.batch_size, self.frozen = label, max(batch_size, 64), frozen
         self._cache: list | None = None
 
@@ -148,7 +209,7 @@ class Memory:
     def prepare(self) -> None:
         if self.frozen and self._cache is None:
             self._cache = cached_memory(self.encoder, self.radar, self.features,
-                                        self.batch_size, self.label)
+                                        self.batch_size, self.label, self.local)
 
     def __call__(self, idx: list[int]) -> list:
         import torch
@@ -157,7 +218,7 @@ class Memory:
             self.prepare()
             return [level[idx] for level in self._cache]
         x = torch.stack([self.radar[i] for i in idx])
-        return memory_levels(self.encoder, x, self.features)
+        return memory_levels(self.encoder, x, self.features, self.local)
 
 
 @contextmanager
@@ -188,7 +249,7 @@ def predict(head, memory: Memory, batch_size: int) -> list[list[dict]]:
     with torch.no_grad():
         for start in range(0, len(memory), batch_size):
             idx = list(range(start, min(start + batch_size, len(memory))))
-            logits, boxes = head(memory(idx))[-1]
+            logits, boxes = head(memory(idx))["layers"][-1]
             prob = logits.softmax(-1)[..., :-1]
             score, cls = prob.max(-1)
             for sc, cl, bx in zip(score.tolist(), cls.tolist(), boxes.tolist()):

@@ -1,20 +1,36 @@
-"""A DETR-style set-prediction head over the Stage-1 radar encoder's features (issue 13).
+"""A DETR-style set-prediction head over the Stage-1 radar encoder's features (issue 13),
+with reference points taken from the memory cells (two-stage / anchor DETR, decision 0193).
 
 Memory: one or more levels of encoder features, each (B, N_l, C_l) — the layer4 cells before
-pooling, the pooled radar tokens, or layer2+3+4 cells — projected to `d_model`, plus a learned
-embedding per cell. `n_queries` learned object queries pass through a transformer decoder
-(self-attention among queries, cross-attention to the memory); after every layer a shared
-read-out gives class logits (the K-RADAR classes + "no object") and 8 box numbers:
+pooling, the pooled radar tokens, or layer2+3+4 (`fine`: layer1+2+3+4) cells — projected to
+`d_model`, plus a learned embedding per cell and an embedding of the cell's known centre
+(`cell_refs`: normalised range, azimuth). Box numbers, everywhere:
 
     range/R, azimuth/A, x/R, y/R, l/S, w/S, sin(heading), cos(heading)
 
-(R, A, S = `scales`). `SetCriterion` is DETR's loss: a Hungarian matching per frame
-(scipy's linear_sum_assignment on class probability + L1 cost, the cost matrices of all
-frames and layers built in one batched computation), then cross-entropy over all
-queries (unmatched ones → "no object", down-weighted by `eos_coef`) and L1 over the matched
-boxes, summed over the decoder layers (auxiliary losses).
+(R, A, S = `scales`).
+
+1. *Proposals.* A dense read-out on every memory cell gives class logits (the K-RADAR classes
+   + "no object") and a box *relative to the cell's centre* (range, azimuth, x, y as offsets
+   from the centre's; size and heading absolute). It is trained with the same matched set loss
+   as the decoder (Deformable DETR's two-stage encoder loss).
+2. *Queries.* The `n_queries` cells most likely to hold an object become the queries: their
+   proposed (range, azimuth) is the query's reference point, their feature its content (plus a
+   learned embedding per rank).
+3. *Refinement.* Each transformer decoder layer (self-attention among queries, cross-attention
+   to the memory; the reference's embedding added to the query) predicts offsets from the
+   current reference; the refined (range, azimuth), detached, is the next layer's reference
+   (Deformable DETR's iterative box refinement).
+
+`SetCriterion` is DETR's loss: a Hungarian matching per frame (scipy's linear_sum_assignment on
+class probability + L1 cost, the cost matrices of all frames and layers built in one batched
+computation), then cross-entropy over all queries (unmatched ones → "no object", down-weighted
+by `eos_coef`) and L1 over the matched boxes, summed over the decoder layers (auxiliary
+losses) and the dense proposals.
 """
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -23,27 +39,80 @@ from torch import Tensor, nn
 BOX_DIMS = 8  # range, azimuth, x, y, l, w, sin, cos (normalised)
 
 
+def mlp(d_in: int, d: int, d_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(d_in, d), nn.ReLU(), nn.Linear(d, d), nn.ReLU(),
+                         nn.Linear(d, d_out))
+
+
 class DetrHead(nn.Module):
     def __init__(self, level_dims: list[int], level_cells: list[int], n_classes: int,
+                 cell_refs: Tensor, azimuth_scale_deg: float,
                  d_model: int = 128, n_queries: int = 24, layers: int = 3, heads: int = 4,
-                 ffn: int = 256, dropout: float = 0.0) -> None:
+                 ffn: int = 256, dropout: float = 0.0,
+                 local: tuple[int, tuple[int, int], Tensor] | None = None,
+                 window: int = 3) -> None:
+        """`cell_refs` (sum(level_cells), 2): each memory cell's centre as normalised
+        (range/R, azimuth/A); `azimuth_scale_deg` = A, so that a reference's x/R, y/R are
+        range/R · cos, sin(azimuth) (x and y share the range's scale R).
+
+        `local` = (channels, (h, w), centres (h·w, 2)): a finer feature map, passed as the
+        last level, that is not attended to but sampled (bilinearly, a `window` × `window`
+        patch of its cells around each query's reference) for the box read-out: sub-cell
+        detail where the attended cells are coarse (decision 0193)."""
         super().__init__()
         if len(level_dims) != len(level_cells):
             raise ValueError(f"{len(level_dims)} level widths for {len(level_cells)} levels")
-        self.n_classes = n_classes
+        if tuple(cell_refs.shape) != (sum(level_cells), 2):
+            raise ValueError(f"cell_refs has shape {tuple(cell_refs.shape)}, expected "
+                             f"({sum(level_cells)}, 2)")
+        self.n_classes, self.n_queries = n_classes, n_queries
+        self.azimuth_scale_rad = math.radians(azimuth_scale_deg)
+        self.register_buffer("cell_refs", cell_refs.float().clone(), persistent=False)
         self.proj = nn.ModuleList(nn.Linear(c, d_model) for c in level_dims)
         self.cell_embed = nn.Parameter(torch.randn(sum(level_cells), d_model) * 0.02)
         self.level_cells = list(level_cells)
+        self.ref_embed = mlp(2, d_model, d_model)
         self.memory_norm = nn.LayerNorm(d_model)
+        self.dense_class = nn.Linear(d_model, n_classes + 1)
+        self.dense_box = mlp(d_model, d_model, BOX_DIMS)
+        self.query_proj = nn.Linear(d_model, d_model)
         self.queries = nn.Parameter(torch.randn(n_queries, d_model) * 0.02)
         self.layers = nn.ModuleList(
             nn.TransformerDecoderLayer(d_model, heads, ffn, dropout, batch_first=True,
                                        norm_first=True) for _ in range(layers))
         self.out_norm = nn.LayerNorm(d_model)
         self.class_head = nn.Linear(d_model, n_classes + 1)
-        self.box_head = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(),
-                                      nn.Linear(d_model, d_model), nn.ReLU(),
-                                      nn.Linear(d_model, BOX_DIMS))
+        self.box_head = mlp(d_model, d_model, BOX_DIMS)
+        self.local = None
+        if local is not None:
+            channels, (h, w), centres = local
+            self.local = (int(channels), (int(h), int(w)))
+            # the grid_sample coordinates (align_corners) of a reference: ±1 at the first and
+            # last cell centres of each axis (bins are evenly spaced in range and azimuth)
+            r0, r1 = float(centres[0, 0]), float(centres[(h - 1) * w, 0])
+            a0, a1 = float(centres[0, 1]), float(centres[w - 1, 1])
+            self.local_map = ((r0, 2 / (r1 - r0) if h > 1 else 0.0),
+                              (a0, 2 / (a1 - a0) if w > 1 else 0.0))
+            offs = torch.arange(window, dtype=torch.float32) - (window - 1) / 2
+            dv, du = torch.meshgrid(offs * (2 / max(h - 1, 1)), offs * (2 / max(w - 1, 1)),
+                                    indexing="ij")
+            self.register_buffer("window", torch.stack([du.ravel(), dv.ravel()], -1),
+                                 persistent=False)                       # (K, 2): (x, y)
+            self.local_proj = nn.Sequential(nn.Linear(channels * window * window, d_model),
+                                            nn.ReLU(), nn.Linear(d_model, d_model))
+        for head in (self.dense_box, self.box_head):     # start at the reference
+            nn.init.zeros_(head[-1].weight)
+            nn.init.zeros_(head[-1].bias)
+
+    def sample_local(self, fmap: Tensor, ref: Tensor) -> Tensor:
+        """(B, Q, d_model) from the `window` patch of `fmap` (B, C, h, w) around each
+        (range, azimuth) reference (B, Q, 2)."""
+        (r0, rs), (a0, as_) = self.local_map
+        centre = torch.stack([(ref[..., 1] - a0) * as_ - 1, (ref[..., 0] - r0) * rs - 1], -1)
+        grid = centre.unsqueeze(2) + self.window                       # (B, Q, K, 2)
+        patch = F.grid_sample(fmap, grid, align_corners=True)          # (B, C, Q, K)
+        b, c, q, k = patch.shape
+        return self.local_proj(patch.permute(0, 2, 1, 3).reshape(b, q, c * k))
 
     def memory(self, levels: list[Tensor]) -> Tensor:
         cells = [x.shape[1] for x in levels]
@@ -51,18 +120,45 @@ class DetrHead(nn.Module):
             raise ValueError(f"DetrHead was built for {self.level_cells} memory cells per "
                              f"level, got {cells}")
         mem = torch.cat([p(x) for p, x in zip(self.proj, levels)], dim=1)
-        return self.memory_norm(mem + self.cell_embed)
+        return self.memory_norm(mem + self.cell_embed + self.ref_embed(self.cell_refs))
 
-    def forward(self, levels: list[Tensor]) -> list[tuple[Tensor, Tensor]]:
-        """[(logits (B, Q, K+1), boxes (B, Q, 8))] after each decoder layer, the last last."""
+    def compose(self, ref: Tensor, delta: Tensor) -> Tensor:
+        """Box numbers from (range, azimuth) references (..., 2) and read-out offsets (..., 8):
+        range, azimuth, x, y relative to the reference's, the rest absolute."""
+        rng, az = ref[..., 0], ref[..., 1] * self.azimuth_scale_rad
+        base = torch.stack([ref[..., 0], ref[..., 1], rng * torch.cos(az), rng * torch.sin(az)],
+                           dim=-1)
+        return torch.cat([base + delta[..., :4], delta[..., 4:]], dim=-1)
+
+    def forward(self, levels: list[Tensor]) -> dict:
+        """{"layers": [(logits (B, Q, K+1), boxes (B, Q, 8)) after each decoder layer, the
+        last last], "dense": (logits (B, N, K+1), boxes (B, N, 8)) of the N memory cells}."""
+        fmap = None
+        if self.local is not None:
+            (c, (h, w)), local = self.local, levels[-1]
+            fmap = local.transpose(1, 2).reshape(local.shape[0], c, h, w)
+            levels = levels[:-1]
         mem = self.memory(levels)
-        q = self.queries.unsqueeze(0).expand(mem.shape[0], -1, -1)
+        b, n, d = mem.shape
+        dense_logits = self.dense_class(mem)
+        dense_boxes = self.compose(self.cell_refs.expand(b, -1, -1), self.dense_box(mem))
+        # the most object-like cells; a memory smaller than n_queries offers each cell repeatedly
+        repeats = -(-self.n_queries // n)
+        objectness = (-dense_logits.detach().log_softmax(-1)[..., -1].exp()).repeat(1, repeats)
+        pick = objectness.topk(self.n_queries, dim=1).indices % n                # (B, Q)
+        ref = dense_boxes.detach()[..., :2].gather(1, pick.unsqueeze(-1).expand(-1, -1, 2))
+        content = self.query_proj(mem.gather(1, pick.unsqueeze(-1).expand(-1, -1, d))) \
+            + self.queries
         outs = []
         for layer in self.layers:
-            q = layer(q, mem)
-            h = self.out_norm(q)
-            outs.append((self.class_head(h), self.box_head(h)))
-        return outs
+            content = layer(content + self.ref_embed(ref), mem)
+            h = self.out_norm(content)
+            if fmap is not None:
+                h = h + self.sample_local(fmap, ref)
+            boxes = self.compose(ref, self.box_head(h))
+            outs.append((self.class_head(h), boxes))
+            ref = boxes[..., :2].detach()
+        return {"layers": outs, "dense": (dense_logits, dense_boxes)}
 
 
 def match(logits: Tensor, boxes: Tensor, targets: list[tuple[Tensor, Tensor]],
@@ -102,41 +198,44 @@ def match(logits: Tensor, boxes: Tensor, targets: list[tuple[Tensor, Tensor]],
 
 
 class SetCriterion(nn.Module):
-    """DETR's set loss, summed over the decoder layers (auxiliary losses).
+    """DETR's set loss, summed over the decoder layers (auxiliary losses) and the dense
+    proposals (`n_cells` memory cells, matched the same way).
 
     Targets: a list (one per frame) of (classes (T,), boxes (T, 8)). Per layer: the class
     cross-entropy over all queries (unmatched ones → "no object", weighted `eos_coef`) as a
-    weighted mean, plus `w_l1` × the L1 of the matched boxes per target box. Both denominators
+    weighted mean, plus `w_l1` × the L1 of the matched boxes per target box. The denominators
     depend on the targets only (`normalisers`); under data parallelism the caller passes their
     mean over ranks (DETR all-reduces its box count), so that the gradients averaged over N
     ranks are the gradients of the one-process loss on the whole global batch."""
 
     def __init__(self, n_classes: int, w_class: float = 1.0, w_l1: float = 5.0,
-                 eos_coef: float = 0.1) -> None:
+                 eos_coef: float = 0.1, n_cells: int = 0) -> None:
         super().__init__()
         self.n_classes, self.w_class, self.w_l1 = n_classes, w_class, w_l1
+        self.n_cells = n_cells
         weight = torch.ones(n_classes + 1)
         weight[-1] = eos_coef
         self.register_buffer("class_weight", weight)
 
-    def normalisers(self, targets: list[tuple[Tensor, Tensor]], n_queries: int) -> Tensor:
-        """[total class weight of one layer's queries, number of target boxes] of a batch:
-        in each frame min(Q, T) queries are matched (class weight 1), the rest are "no
-        object" (weight `eos_coef`), whatever the predictions."""
+    def _class_total(self, targets: list[tuple[Tensor, Tensor]], slots: int) -> float:
+        # in each frame min(slots, T) slots are matched (class weight 1), the rest are
+        # "no object" (weight `eos_coef`), whatever the predictions
         eos = float(self.class_weight[-1])
-        matched = sum(min(n_queries, len(cls)) for cls, _ in targets)
-        weight = matched + eos * (n_queries * len(targets) - matched)
-        return torch.tensor([weight, float(sum(len(cls) for cls, _ in targets))],
-                            dtype=torch.float64)
+        matched = sum(min(slots, len(cls)) for cls, _ in targets)
+        return matched + eos * (slots * len(targets) - matched)
 
-    def forward(self, outputs: list[tuple[Tensor, Tensor]],
-                targets: list[tuple[Tensor, Tensor]], norm: Tensor | None = None) -> Tensor:
+    def normalisers(self, targets: list[tuple[Tensor, Tensor]], n_queries: int) -> Tensor:
+        """[total class weight of one layer's queries, number of target boxes, total class
+        weight of the dense proposals] of a batch."""
+        return torch.tensor([self._class_total(targets, n_queries),
+                             float(sum(len(cls) for cls, _ in targets)),
+                             self._class_total(targets, self.n_cells)], dtype=torch.float64)
+
+    def _loss(self, outputs: list[tuple[Tensor, Tensor]], targets: list[tuple[Tensor, Tensor]],
+              ce_den: float, box_den: float) -> Tensor:
         logits = torch.stack([lg for lg, _ in outputs]).float()   # (L, B, Q, K+1)
         boxes = torch.stack([bx for _, bx in outputs]).float()    # (L, B, Q, 8)
         n_layers, b, q, k1 = logits.shape
-        if norm is None:
-            norm = self.normalisers(targets, q)
-        ce_den, box_den = float(norm[0]), max(1.0, float(norm[1]))
         layer, frame, query, target = match(logits, boxes, targets, self.w_class, self.w_l1)
         tgt_cls = torch.full((n_layers, b, q), self.n_classes, dtype=torch.long)
         l1 = torch.zeros(())
@@ -148,5 +247,17 @@ class SetCriterion(nn.Module):
         # Σ_layers of each layer's weighted-mean cross-entropy (every layer has the same
         # class-weight total, ce_den)
         ce = F.cross_entropy(logits.reshape(-1, k1), tgt_cls.reshape(-1),
-                             weight=self.class_weight, reduction="sum") / ce_den
+                             weight=self.class_weight, reduction="sum") / max(ce_den, 1e-12)
         return self.w_class * ce + self.w_l1 * l1
+
+    def forward(self, outputs: dict, targets: list[tuple[Tensor, Tensor]],
+                norm: Tensor | None = None) -> Tensor:
+        """`outputs`: DetrHead's {"layers": [...], "dense": (logits, boxes)}."""
+        layers = outputs["layers"]
+        if norm is None:
+            norm = self.normalisers(targets, layers[0][0].shape[1])
+        box_den = max(1.0, float(norm[1]))
+        loss = self._loss(layers, targets, float(norm[0]), box_den)
+        if "dense" in outputs and self.n_cells:
+            loss = loss + self._loss([outputs["dense"]], targets, float(norm[2]), box_den)
+        return loss

@@ -66,6 +66,11 @@ def build_detect_fixture(root: Path, frames_per_seq: int = 12, shape=(5, 32, 16)
         arr[:] = radar
         g.create_array("frame_id", shape=(len(ids),), dtype=str,
                        dimension_names=["frame"])[:] = np.array(ids)
+        # the bin coordinates `project` writes (the head's reference points use them)
+        g.create_array("range_m", shape=(n_r,), dtype="float64",
+                       dimension_names=["range"])[:] = np.arange(n_r) * range_bin_m
+        g.create_array("azimuth_deg", shape=(n_a,), dtype="float64",
+                       dimension_names=["azimuth"])[:] = az_bins
         parts[seq] = {}
     t = np.concatenate(train)
     stats = {"channel": [f"ch{i}" for i in range(c)], "mean": t.mean((0, 2, 3)).tolist(),

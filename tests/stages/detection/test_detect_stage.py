@@ -145,7 +145,11 @@ def test_finetuning_the_encoder_changes_it(detect_small, tmp_path):
     assert not torch.equal(tuned[f"encoder.{key}"], enc.state_dict()[key])
     # detect_predict predicts with the tuned encoder, not align's
     head = Artifact("detect", "d" * 64, out, {"outputs": outputs})
-    used, _, _ = detect_predict.load_head(head, detect_small["align"], (32, 16))
+    from stages.detection.head import radar_set, radar_stats
+
+    radar = radar_set(detect_small["project"].path, ["3/00000"],
+                      radar_stats(detect_small["align"].path))
+    used, _, _ = detect_predict.load_head(head, detect_small["align"], radar)
     assert torch.equal(used.state_dict()[key], tuned[f"encoder.{key}"])
 
 

@@ -1,0 +1,96 @@
+"""The head's reference points (decision 0193): every memory cell's centre in range and
+azimuth, the box read-out relative to it, the queries taken from the most object-like cells."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from stages.detection.head import SCALES, cell_refs
+from stages.nn.detr_head import DetrHead, SetCriterion
+
+DEMO_AXES = (np.arange(64) * 1.8515625, np.linspace(53, -53, 27))
+
+
+def test_cell_centres_follow_the_bin_coordinates():
+    refs = cell_refs([(8, 4), (1, 1)], DEMO_AXES, (64, 27))
+    assert refs.shape == (33, 2)
+    # first cell of the 8 x 4 map: range bins 0-7 (centre index 3.5), azimuth bins 0-6.75
+    assert refs[0, 0] * SCALES["range_m"] == pytest.approx(3.5 * 1.8515625, abs=1e-4)
+    assert refs[0, 1] * SCALES["azimuth_deg"] == pytest.approx(53 - 2.875 * 106 / 26, abs=1e-3)
+    # row-major: the second cell is the next azimuth column, same range
+    assert refs[1, 0] == refs[0, 0] and refs[1, 1] < refs[0, 1]
+    # one cell covering everything sits at the grid's centre: 0 deg, mid range
+    assert refs[-1, 1] == pytest.approx(0, abs=1e-6)
+    assert refs[-1, 0] * SCALES["range_m"] == pytest.approx(31.5 * 1.8515625, abs=1e-4)
+
+
+def _head(refs, n_queries=3):
+    torch.manual_seed(0)
+    return DetrHead([16], [len(refs)], 2, refs, SCALES["azimuth_deg"], d_model=16,
+                    n_queries=n_queries, layers=2, heads=2, ffn=32)
+
+
+def test_a_fresh_head_predicts_the_cell_centres_it_picked():
+    refs = torch.tensor([[0.2, 0.1], [0.5, -0.3], [0.8, 0.0], [0.4, 0.6]])
+    out = _head(refs)([torch.randn(2, 4, 16)])
+    dense_boxes = out["dense"][1][0]
+    a = refs[:, 1] * math.radians(SCALES["azimuth_deg"])
+    # offsets start at zero: range, azimuth at the centre, x/y its Cartesian point
+    assert torch.allclose(dense_boxes[:, :2], refs)
+    assert torch.allclose(dense_boxes[:, 2], refs[:, 0] * torch.cos(a), atol=1e-6)
+    assert torch.allclose(dense_boxes[:, 3], refs[:, 0] * torch.sin(a), atol=1e-6)
+    for _, boxes in out["layers"]:
+        for q in boxes[0, :, :2]:             # each query sits on one of the cell centres
+            assert torch.isclose(refs, q).all(-1).any()
+
+
+def test_queries_come_from_the_most_object_like_cells():
+    refs = torch.tensor([[0.1 * i, 0.0] for i in range(1, 7)])
+    head = _head(refs, n_queries=2)
+    logits = torch.zeros(1, 6, 3)
+    logits[0, :, -1] = torch.tensor([5.0, -5.0, 5.0, 5.0, -4.0, 5.0])    # "no object"
+    head.dense_class.forward = lambda x: logits.expand(x.shape[0], -1, -1)
+    with torch.no_grad():
+        out = head([torch.randn(1, 6, 16)])
+    picked = sorted(round(float(v), 4) for v in out["layers"][0][1][0, :, 0])
+    assert picked == [0.2, 0.5]                # cells 1 and 4: the least "no object"
+
+
+def test_a_memory_smaller_than_the_queries_offers_cells_repeatedly():
+    refs = torch.tensor([[0.3, 0.2], [0.6, -0.2]])
+    out = _head(refs, n_queries=5)([torch.randn(3, 2, 16)])
+    logits, boxes = out["layers"][-1]
+    assert logits.shape == (3, 5, 3) and boxes.shape == (3, 5, 8)
+
+
+def test_the_dense_proposals_are_trained_too():
+    refs = torch.tensor([[0.2, 0.1], [0.5, -0.3], [0.8, 0.0], [0.4, 0.6]])
+    head = _head(refs)
+    out = head([torch.randn(2, 4, 16)])
+    targets = [(torch.tensor([0]), torch.tensor([[0.5, -0.3, 0.4, -0.1, 0.9, 0.4, 0.0, 1.0]])),
+               (torch.tensor([], dtype=torch.long), torch.zeros(0, 8))]
+    with_dense = SetCriterion(2, n_cells=4)(out, targets)
+    without = SetCriterion(2)(out, targets)
+    assert float(with_dense) > float(without) > 0
+    with_dense.backward()
+    assert head.dense_box[-1].weight.grad.abs().sum() > 0
+
+
+def test_the_local_map_is_sampled_around_each_reference():
+    # a 32 x 14 map whose channels hold each cell's own (range, azimuth) index: the 3 x 3
+    # patch around a cell centre reads back that cell and its neighbours
+    fine = cell_refs([(32, 14)], DEMO_AXES, (64, 27))
+    head = DetrHead([16], [32], 2, cell_refs([(8, 4)], DEMO_AXES, (64, 27)),
+                    SCALES["azimuth_deg"], d_model=16, n_queries=5, layers=2, heads=2, ffn=32,
+                    local=(2, (32, 14), fine))
+    fmap = torch.stack([torch.arange(32.0)[:, None].expand(32, 14),
+                        torch.arange(14.0)[None, :].expand(32, 14)]).unsqueeze(0)
+    out = head([torch.randn(2, 32, 16), torch.randn(2, 32 * 14, 2)])
+    assert out["layers"][-1][1].shape == (2, 5, 8)
+    head.local_proj = torch.nn.Identity()
+    rng, az = head.sample_local(fmap, fine[[20 * 14 + 5]].unsqueeze(0)).reshape(2, 9)
+    assert torch.allclose(rng, torch.tensor([19.0] * 3 + [20.0] * 3 + [21.0] * 3), atol=1e-4)
+    assert torch.allclose(az, torch.tensor([4.0, 5.0, 6.0] * 3), atol=1e-4)

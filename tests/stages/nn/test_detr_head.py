@@ -73,23 +73,28 @@ def test_loss_is_detrs_per_frame_loss():
     outputs, targets = _batch(seed=1)
     crit = SetCriterion(K, eos_coef=0.1)
     with torch.no_grad():
-        assert crit(outputs, targets).item() == pytest.approx(
+        assert crit({"layers": outputs}, targets).item() == pytest.approx(
             _reference_loss(outputs, targets, crit).item(), rel=1e-5)
 
 
 def test_global_normalisers_make_ranks_average_to_the_one_process_loss():
     outputs, targets = _batch(seed=2, sizes=(4, 0, 3, 1, 0, 0))   # ranks get 7 and 1 boxes
-    crit = SetCriterion(K)
-    whole = crit(outputs, targets)
-    world = 2
+    crit = SetCriterion(K, n_cells=Q)             # the first layer's tensors stand in for
+    world = 2                                     # the dense proposals (Q cells)
+
+    def out(r=None):
+        sl = slice(None) if r is None else slice(r, None, world)
+        layers = [(lg[sl], bx[sl]) for lg, bx in outputs]
+        return {"layers": layers, "dense": layers[0]}
+
+    whole = crit(out(), targets)
+    assert float(whole) > float(SetCriterion(K)(out(), targets))      # the dense term counts
     norm = crit.normalisers(targets, Q) / world                     # the all-reduced mean
-    ranks = [crit([(lg[r::world], bx[r::world]) for lg, bx in outputs], targets[r::world], norm)
-             for r in range(world)]
+    ranks = [crit(out(r), targets[r::world], norm) for r in range(world)]
     assert float(sum(ranks) / world) == pytest.approx(float(whole), rel=1e-6)
     g_whole = torch.autograd.grad(whole, outputs[0][1])[0]
     g_ranks = torch.autograd.grad(sum(ranks) / world, outputs[0][1])[0]
     assert torch.allclose(g_whole, g_ranks, atol=1e-6)
     # Each rank normalising by its own box count (the old behaviour) is not the same loss.
-    local = [crit([(lg[r::world], bx[r::world]) for lg, bx in outputs], targets[r::world])
-             for r in range(world)]
+    local = [crit(out(r), targets[r::world]) for r in range(world)]
     assert float(sum(local) / world) != pytest.approx(float(whole), rel=1e-3)

@@ -369,7 +369,9 @@ def _summarise(req: SweepRequest, base: Any, levels: list[LevelResult],
             row[f"{k}_ci"] = ci.get(k)
         row["prior_f1"] = s["baselines"]["prior"].get("f1")
         if s.get("head"):
-            row["head"] = {k: s["head"]["overall"].get(k) for k in ("f1", "hallucination")}
+            head_ci = (s["head"].get("ci") or {}).get("overall", {})
+            row["head"] = {**{k: s["head"]["overall"].get(k) for k in ("f1", "hallucination")},
+                           **{f"{k}_ci": head_ci.get(k) for k in ("f1", "hallucination")}}
         rows.append(row)
     return {"levels": rows, "slope": paired_slope(req.weather, levels, routes,
                                                   base.score.bootstrap, base.score.seed,
@@ -493,6 +495,15 @@ def plot(result: dict[str, Any], path: Path) -> None:
                             label=f"{name}: main run, {named['weather']} test sequences"
                             if key == "f1" else None)
                 xs_all.append(named["severity"])
+        # The radar encoder's set-prediction head, scored on the same frames (score's `head`;
+        # the camera model's scores carry the same head again: drawn once).
+        heads = [(r["level"], r["head"]) for r in rows if r.get("head")]
+        if heads and name in ("radar", "vlm"):
+            for ax, key in zip(axes, ("f1", "hallucination")):
+                ys = [math.nan if h.get(key) is None else h[key] for _, h in heads]
+                ax.errorbar([x for x, _ in heads], ys, yerr=_err([h for _, h in heads], key),
+                            marker="s", ls="--", capsize=3, color="tab:green",
+                            label="radar: detection head (detect)" if key == "f1" else None)
         if i == 0 and any(r.get("prior_f1") is not None for r in rows):
             axes[0].plot(xs, [r.get("prior_f1") for r in rows], ls=":", color="grey",
                          label="prior (modal train caption)")

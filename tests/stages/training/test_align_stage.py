@@ -14,7 +14,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from conftest import build_fixture
+from align_fixture import build_fixture
 from schemas.align import AlignConfig, AlignOutputs
 from schemas.vlm import VlmConfig
 from stages import align

@@ -18,6 +18,18 @@ output stride: its quality figures mean nothing, its wall time is the stage's at
 Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
 seconds of both stages (features, training, prediction, threshold choice, val AP;
 `predict_seconds`: detect_predict's part).
+
+Each line also breaks the val matched-object errors down (`val_pairs`): the class-gated pairs
+of the caption metric (`stages.captioning.metrics.frame_stats`: Hungarian on range within each
+(frame, class), no distance gate) split into *near* pairs (|Δrange| <= --near-m and
+|Δazimuth| <= --near-deg: the same object, a true positive in the nuScenes sense) and *gross*
+ones (a missed or spurious object paired with another of its class), with the share and the
+MAE of each, the share of the total error the gross ones carry, and
+`val_gt_detected` (the share of GT caption objects that some detection above the threshold
+places within the near gate, in the caption or beyond its top-k) and `val_duplicates` (the
+share of caption objects with a same-class caption object within 3 m). `val_sweep` gives
+F1 / MAEs / near share at every confidence threshold of detect_predict's grid, from the same
+boxes.
 """
 from __future__ import annotations
 
@@ -76,6 +88,136 @@ def synthetic(root: Path, stride: int) -> dict:
     return arts
 
 
+def matched_pairs(gt: list, pred: list):
+    """(|Δrange| m, |Δazimuth| deg) of every pair the caption metric scores: within each
+    (frame, class) the Hungarian assignment on `metrics._pair_cost`, as `frame_stats` does
+    (no distance gate). `gt`, `pred`: per frame, lists of parsed objects."""
+    import numpy as np
+    from scipy.optimize import linear_sum_assignment
+
+    from stages.captioning.metrics import _pair_cost
+
+    def arr(objs):
+        return (np.array([np.nan if o.range_m is None else o.range_m for o in objs]),
+                np.array([np.nan if o.azimuth_deg is None else o.azimuth_deg for o in objs]),
+                np.array([-1 if o.sector is None else o.sector for o in objs]))
+
+    dr, da = [], []
+    for g, p in zip(gt, pred):
+        for cls in {o.cls for o in g} & {o.cls for o in p}:
+            (gr, ga, gs), (pr, pa, ps) = arr([o for o in g if o.cls == cls]), \
+                arr([o for o in p if o.cls == cls])
+            rows, cols = linear_sum_assignment(_pair_cost(pr[:, None], pa[:, None], ps[:, None],
+                                                          gr[None], ga[None], gs[None]))
+            dr.extend(np.abs(pr[rows] - gr[cols]).tolist())
+            da.extend(np.abs(pa[rows] - ga[cols]).tolist())
+    return np.array(dr), np.array(da)
+
+
+def _near(objs_a: list, objs_b: list, near_m: float, near_deg: float) -> list[bool]:
+    """For each object of `objs_a`: is a same-class object of `objs_b` within the gate?"""
+    return [any(b.cls == a.cls and abs(b.range_m - a.range_m) <= near_m
+                and abs(b.azimuth_deg - a.azimuth_deg) <= near_deg for b in objs_b)
+            for a in objs_a]
+
+
+def breakdown(gt: list, pred: list, near_m: float, near_deg: float) -> dict:
+    """Near / gross split of the caption metric's matched pairs (module docstring)."""
+    import numpy as np
+
+    dr, da = matched_pairs(gt, pred)
+    ok = np.isfinite(dr) & np.isfinite(da)
+    dr, da = dr[ok], da[ok]
+    near = (dr <= near_m) & (da <= near_deg)
+
+    def mae(x, sel):
+        return round(float(x[sel].mean()), 3) if sel.any() else None
+
+    def share(x, sel):
+        return round(float(x[sel].sum() / x.sum()), 3) if x.sum() > 0 else None
+
+    return {"n": int(len(dr)), "near_share": round(float(near.mean()), 3) if len(dr) else None,
+            "range_mae": mae(dr, np.ones_like(near)), "azimuth_mae": mae(da, np.ones_like(near)),
+            "near_range_mae": mae(dr, near), "near_azimuth_mae": mae(da, near),
+            "gross_range_mae": mae(dr, ~near), "gross_azimuth_mae": mae(da, ~near),
+            "gross_share_of_range_error": share(dr, ~near),
+            "gross_share_of_azimuth_error": share(da, ~near)}
+
+
+def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float,
+                   near_deg: float) -> dict:
+    """The val error breakdown and threshold sweep of one detect_predict output `pout`."""
+    import math
+
+    from stages.captioning import parse
+    from stages.captioning.vocab import class_word
+    from stages.common.frames import read_frames
+    from stages.common.jsonl import read_jsonl
+    from stages.detect_predict import THRESHOLDS, _gt_objects, caption_scores, choose_threshold
+    from stages.detection.head import caption_text, suppress
+    from stages.detection.metrics import evaluate
+
+    texts = {r["frame_id"]: r for _, r in read_jsonl(pout / "predictions.jsonl")
+             if r["split"] == "val" and not r.get("no_input")}
+    boxes = {r["frame_id"]: r["boxes"] for _, r in read_jsonl(pout / "boxes.jsonl")
+             if r["frame_id"] in texts}
+    frames = [f for f in read_frames(ingest) if f["frame_id"] in texts]
+    dets = [boxes[f["frame_id"]] for f in frames]
+    gt = _gt_objects(frames, captions)
+
+    def objects(t):
+        return [parse.parse(caption_text(d, t, captions), "json", captions.top_k).objects
+                for d in dets]
+
+    pred = objects(threshold)
+    if [caption_text(d, threshold, captions) for d in dets] != \
+            [texts[f["frame_id"]]["text"] for f in frames]:
+        raise AssertionError("the boxes at the chosen threshold do not give detect_predict's "
+                             "captions (min_box_score above a threshold?)")
+    out = breakdown(gt, pred, near_m, near_deg)
+    summary = caption_scores(frames, dets, threshold, captions, gt)
+    for key in ("range_mae", "azimuth_mae"):     # the same pairs as the caption metric
+        if out[key] is not None and not math.isclose(out[key], summary[key], abs_tol=2e-3):
+            raise AssertionError(f"pair breakdown {key} {out[key]} != caption metric "
+                                 f"{summary[key]}")
+    # every detection above the threshold in the captions' FOV, not only the top-k
+    fov = [[parse.ParsedObject(class_word(d["class"]), d["range_m"], d["azimuth_deg"])
+            for d in ds if d["score"] >= threshold and d["range_m"] <= captions.max_range_m
+            and abs(d["azimuth_deg"]) <= captions.max_abs_azimuth_deg] for ds in dets]
+    found = [x for g, f in zip(gt, fov) for x in _near(g, f, near_m, near_deg)]
+
+    def xy(o):
+        a = math.radians(o.azimuth_deg)
+        return o.range_m * math.cos(a), o.range_m * math.sin(a)
+
+    dup = [any(j != i and b.cls == a.cls and math.dist(xy(a), xy(b)) <= 3.0
+               for j, b in enumerate(p)) for p in pred for i, a in enumerate(p)]
+    sweep = []
+    for t in THRESHOLDS:
+        p = objects(t)
+        m = caption_scores(frames, dets, t, captions, gt)
+        b = breakdown(gt, p, near_m, near_deg)
+        sweep.append({"t": t, "f1": round(m["f1"] or 0, 4), "range_mae": b["range_mae"],
+                      "azimuth_mae": b["azimuth_mae"], "near_share": b["near_share"],
+                      "pairs": b["n"]})
+    nms = []
+    for radius in (0.0, 1.5, 2.0, 3.0, 4.0):   # 0: none (AP from boxes.jsonl, score >= min_box)
+        sup = [suppress(d, radius) if radius else d for d in dets]
+        t, m = choose_threshold(frames, sup, captions)
+        b = breakdown(gt, [parse.parse(caption_text(d, t, captions), "json",
+                                       captions.top_k).objects for d in sup],
+                      near_m, near_deg)
+        nms.append({"radius_m": radius, "t": t, "f1": round(m["f1"] or 0, 4),
+                    "range_mae": b["range_mae"], "azimuth_mae": b["azimuth_mae"],
+                    "near_share": b["near_share"],
+                    "ap": evaluate([f["objects"] for f in frames], sup,
+                                   [f["weather"] for f in frames],
+                                   [f["seq"] for f in frames])["overall"]["mean@0.3"]})
+    return {"val_pairs": out, "near_gate": [near_m, near_deg], "val_nms": nms,
+            "val_gt_detected": round(sum(found) / max(1, len(found)), 3),
+            "val_duplicates": round(sum(dup) / max(1, len(dup)), 3), "val_sweep": sweep}
+
+
 def main() -> None:
     import yaml
 
@@ -92,8 +234,13 @@ def main() -> None:
     ap.add_argument("-s", action="append", default=[], help="detect.KEY=VALUE for every run")
     ap.add_argument("--grid", choices=sorted(GRIDS), default=None)
     ap.add_argument("--align", type=Path, default=None, help="an align output dir instead")
+    ap.add_argument("-p", action="append", default=[],
+                    help="detect_predict.KEY=VALUE for every run")
+    ap.add_argument("--near-m", type=float, default=4.0, help="near-pair gate, range (m)")
+    ap.add_argument("--near-deg", type=float, default=8.0, help="near-pair gate, azimuth (deg)")
     args = ap.parse_args()
     base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
+    pbase = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.p)}
     if args.synthetic:
         data = tempfile.TemporaryDirectory()
         arts = synthetic(Path(data.name), args.stride)
@@ -112,20 +259,23 @@ def main() -> None:
             res = detect.run(cfg, arts, out, scratch, captions=CaptionsConfig())
             t1 = time.perf_counter()
             head = Artifact("detect", "0" * 64, out, {"outputs": res})
-            pred = detect_predict.run(DetectPredictConfig(), {**arts, "detect": head}, pout,
-                                      scratch, captions=CaptionsConfig())
+            pred = detect_predict.run(DetectPredictConfig(**pbase), {**arts, "detect": head},
+                                      pout, scratch, captions=CaptionsConfig())
             seconds, predict_s = time.perf_counter() - t0, time.perf_counter() - t1
             res["metrics"].update(pred["metrics"])
             history = json.loads((scratch / "checkpoint.json").read_text())["history"]
+            diag = val_diagnostic(arts["ingest"], pout, pred["score_threshold"],
+                                  CaptionsConfig(), args.near_m, args.near_deg)
         speeds = [h["steps_per_s"] for h in history if "steps_per_s" in h]
-        row = {"config": {**base, **extra}, "synthetic": args.synthetic,
+        row = {"config": {**base, **extra}, "predict": pbase, "synthetic": args.synthetic,
                "seconds": round(seconds, 1), "predict_seconds": round(predict_s, 1),
                "steps": res["steps"],
                "steps_per_s": round(sum(speeds) / len(speeds), 2) if speeds else None,
                "val_losses": [round(v, 3) for v in res["val_losses"]],
                "best_epoch": res["best_epoch"], "threshold": pred["score_threshold"],
                **{k: (round(v, 4) if isinstance(v, float) else v)
-                  for k, v in res["metrics"].items() if k.startswith("val_")}}
+                  for k, v in res["metrics"].items() if k.startswith("val_")},
+               **diag}
         rows.append(row)
         print(json.dumps(row), flush=True)
     print(json.dumps(rows))

@@ -23,9 +23,11 @@ class DetectConfig(Section):
     # layer1 + the pyramid (layer1 has 4x layer2's cells: finer reference points).
     # Chosen on the val split (decision 0190).
     features: Literal["map", "tokens", "pyramid", "fine"] = "pyramid"
-    # A finer encoder map the box read-out samples around each query's reference point (not
-    # attended to): stem = conv1's stride-2 map, layer1 = stride 4 (decision 0193).
-    local: Literal["none", "stem", "layer1"] = "stem"
+    # A finer map the box read-out samples around each query's reference point (not attended
+    # to): stem = conv1's stride-2 map, layer1 = stride 4 (decision 0193); input = the
+    # standardised radar frame itself, its range x azimuth bins (decision 0194).
+    local: Literal["none", "stem", "layer1", "input"] = "input"
+    window: Annotated[int, Field(ge=1, le=15)] = 5   # cells per side of the sampled patch (0194)
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128
@@ -42,6 +44,7 @@ class DetectConfig(Section):
     grad_clip: Weight = 1.0
     w_class: Weight = 1.0                # class term of the matching cost and the loss
     w_l1: Weight = 5.0                   # L1 term (normalised box numbers)
+    w_pos: Weight = 1.0                  # within it, the weight of range, azimuth, x, y
     eos_coef: float = Field(0.1, gt=0, le=1)  # weight of the "no object" class in the loss
     eval_every: Epochs = 2               # epochs between val losses; the best epoch is kept
     checkpoint_every: Steps = 200        # steps; a killed run resumes from the last one

@@ -11,6 +11,9 @@ class DetectPredictConfig(Section):
     # Prediction only: changing these re-predicts, it does not retrain the head (`detect`).
     score_threshold: float | None = Field(None, ge=0, le=1)  # None: best caption F1 on val
     min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
+    # Drop a detection within this BEV distance (m) of a higher-scoring one of its class,
+    # before the captions, boxes and AP (duplicates; decision 0194); null: keep them all
+    nms_m: float | None = Field(3.0, gt=0, le=100)
     batch_size: BatchSize = 64                       # frames per forward pass
 
 

@@ -156,7 +156,7 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     params = [p for g in groups for p in g["params"]]
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
     criterion = SetCriterion(len(CLASSES), cfg.w_class, cfg.w_l1, cfg.eos_coef,
-                             n_cells=sum(head.level_cells))
+                             n_cells=sum(head.level_cells), w_pos=cfg.w_pos)
     steps_per_epoch, total, warmup = step_plan(len(train_mem), cfg.batch_size, cfg.epochs,
                                                cfg.warmup_frac, "detect")
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,

@@ -3,8 +3,9 @@
 edit reruns it, never the head's training (docs/store.md §1.3).
 
 Selection on val only: the confidence threshold that turns detections into captions is the one
-with the best val caption F1 (unless `detect_predict.score_threshold` is set). Artifact files,
-for the val and test frames:
+with the best val caption F1 (unless `detect_predict.score_threshold` is set). A detection
+within `nms_m` of a higher-scoring one of its class is dropped first (decision 0194). Artifact
+files, for the val and test frames:
 
 * `predictions.jsonl` — {frame_id, split, text}: a JSON caption built exactly as the GT ones
   are (same classes, half-up rounding, FOV filter, count, top-k by range), so `score` reads it
@@ -31,7 +32,7 @@ from stages.common.frames import read_frames
 from stages.detection.head import (CONFIG_FILE, HEAD_FILE, Memory, build_head, caption_text,
                                    check_objects, load_encoder, one_thread, predict,
                                    radar_axes, radar_frame_ids, radar_set, radar_stats,
-                                   trainable)
+                                   suppress, trainable)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -133,6 +134,8 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
             memory = Memory(radar_set(inputs["project"].path, ids[s], stats), encoder,
                             head_cfg.features, cfg.batch_size, True, s, head_cfg.local)
             results[s] = predict(head, memory, cfg.batch_size)
+            if cfg.nms_m:
+                results[s] = [suppress(d, cfg.nms_m) for d in results[s]]
     t1 = time.perf_counter()
 
     val_frames = [frames[f] for f in ids["val"]]

@@ -103,7 +103,8 @@ align:
 detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
   enabled: false          # true: train it and score it beside the captions (decisions 0190, 0192)
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4) | fine (layer1-4)
-  local: stem             # none | stem | layer1: the finer map the box read-out samples (decision 0193)
+  local: input            # none | stem | layer1 | input: the finer map the box read-out samples (decisions 0193, 0194)
+  window: 5               # cells per side of the patch sampled around each reference (decision 0194)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128
@@ -120,6 +121,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   grad_clip: 1.0
   w_class: 1.0
   w_l1: 5.0
+  w_pos: 1.0              # weight of range, azimuth, x, y within the L1 term
   eos_coef: 0.1
   eval_every: 2           # epochs between val losses; the best epoch's weights are kept
   checkpoint_every: 200
@@ -129,6 +131,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
 detect_predict:           # the trained head on the val and test frames (a test edit reruns only this)
   score_threshold: null   # null: the confidence with the best val caption F1
   min_box_score: 0.01
+  nms_m: 3.0              # drop same-class detections this close (m) to a higher-scoring one; null: off (0194)
   batch_size: 64
 
 lm_prior:

@@ -62,11 +62,12 @@ def radar_frame_ids(project) -> set[str]:
 # ----------------------------------------------------------------------------- model pieces
 def memory_maps(encoder, x, features: str, local: str = "none") -> list:
     """The encoder features the head reads: (B, C, h, w) maps, or (B, T, C) pooled tokens;
-    with `local` (stem: conv1's stride-2 map, layer1: stride 4) that map last."""
+    with `local` (stem: conv1's stride-2 map, layer1: stride 4, input: the frame) that map
+    last."""
     b = encoder.backbone
     c1 = b.relu(b.bn1(b.conv1(x)))
     l1 = b.layer1(b.maxpool(c1))
-    extra = {"none": [], "stem": [c1], "layer1": [l1]}[local]
+    extra = {"none": [], "stem": [c1], "layer1": [l1], "input": [x]}[local]
     if features == "tokens":
         return [encoder(x)] + extra
     l2 = encoder.pos_embed(b.layer2(l1))
@@ -149,7 +150,7 @@ def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
     return DetrHead([x.shape[2] for x in levels], [x.shape[1] for x in levels], len(CLASSES),
                     refs, SCALES["azimuth_deg"], d_model=cfg.d_model, n_queries=cfg.n_queries,
                     layers=cfg.layers, heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout,
-                    local=local)
+                    local=local, window=cfg.window)
 
 
 def trainable(cfg, encoder, head):
@@ -260,6 +261,17 @@ def predict(head, memory: Memory, batch_size: int) -> list[list[dict]]:
                              "heading_deg": round(math.degrees(math.atan2(b[6], b[7])), 2)}
                             for p, c, b in zip(sc, cl, bx)])
     return out
+
+
+def suppress(dets: list[dict], radius_m: float) -> list[dict]:
+    """`dets` without those whose BEV centre lies within `radius_m` of a higher-scoring
+    detection of their class (greedy, in descending score; ties keep the earlier one)."""
+    kept: list[dict] = []
+    for d in sorted(dets, key=lambda d: -d["score"]):
+        if all(k["class"] != d["class"]
+               or math.hypot(k["x"] - d["x"], k["y"] - d["y"]) > radius_m for k in kept):
+            kept.append(d)
+    return kept
 
 
 def caption_text(dets: list[dict], threshold: float, captions) -> str:

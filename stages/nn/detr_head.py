@@ -203,19 +203,25 @@ class SetCriterion(nn.Module):
 
     Targets: a list (one per frame) of (classes (T,), boxes (T, 8)). Per layer: the class
     cross-entropy over all queries (unmatched ones → "no object", weighted `eos_coef`) as a
-    weighted mean, plus `w_l1` × the L1 of the matched boxes per target box. The denominators
+    weighted mean, plus `w_l1` × the L1 of the matched boxes per target box (range, azimuth,
+    x, y weighted `w_pos`, in the matching cost too). The denominators
     depend on the targets only (`normalisers`); under data parallelism the caller passes their
     mean over ranks (DETR all-reduces its box count), so that the gradients averaged over N
     ranks are the gradients of the one-process loss on the whole global batch."""
 
     def __init__(self, n_classes: int, w_class: float = 1.0, w_l1: float = 5.0,
-                 eos_coef: float = 0.1, n_cells: int = 0) -> None:
+                 eos_coef: float = 0.1, n_cells: int = 0, w_pos: float = 1.0) -> None:
         super().__init__()
         self.n_classes, self.w_class, self.w_l1 = n_classes, w_class, w_l1
         self.n_cells = n_cells
         weight = torch.ones(n_classes + 1)
         weight[-1] = eos_coef
         self.register_buffer("class_weight", weight)
+        # the L1 weight of each box number: `w_pos` on range, azimuth, x, y (in the matching
+        # cost and the loss alike), 1 on size and heading
+        box_weight = torch.ones(BOX_DIMS)
+        box_weight[:4] = w_pos
+        self.register_buffer("box_weight", box_weight)
 
     def _class_total(self, targets: list[tuple[Tensor, Tensor]], slots: int) -> float:
         # in each frame min(slots, T) slots are matched (class weight 1), the rest are
@@ -235,6 +241,9 @@ class SetCriterion(nn.Module):
               ce_den: float, box_den: float) -> Tensor:
         logits = torch.stack([lg for lg, _ in outputs]).float()   # (L, B, Q, K+1)
         boxes = torch.stack([bx for _, bx in outputs]).float()    # (L, B, Q, 8)
+        if bool((self.box_weight != 1).any()):
+            boxes = boxes * self.box_weight
+            targets = [(c, x.float() * self.box_weight) for c, x in targets]
         n_layers, b, q, k1 = logits.shape
         layer, frame, query, target = match(logits, boxes, targets, self.w_class, self.w_l1)
         tgt_cls = torch.full((n_layers, b, q), self.n_classes, dtype=torch.long)

@@ -87,6 +87,21 @@ def test_the_head_trains_on_train_and_val_only(detect_small, tmp_path):
     assert all(x["score"] >= 0.2 for r in _rows(pout / "boxes.jsonl") for x in r["boxes"])
 
 
+def test_nms_leaves_no_same_class_pair_closer_than_its_radius(detect_small, tmp_path):
+    import math
+
+    cfg = DetectConfig(epochs=1, **SMALL)
+    _, _, pout = _train_and_predict(cfg, detect_small, tmp_path, "nms",
+                                    DetectPredictConfig(nms_m=6.0, min_box_score=0.0))
+    rows = _rows(pout / "boxes.jsonl")
+    assert sum(len(r["boxes"]) for r in rows) > 0
+    for r in rows:
+        for i, a in enumerate(r["boxes"]):
+            for b in r["boxes"][i + 1:]:
+                assert a["class"] != b["class"] or \
+                    math.hypot(a["x"] - b["x"], a["y"] - b["y"]) > 6.0
+
+
 def test_captions_follow_the_gt_rules():
     dets = [{"class": "Sedan", "score": 0.9, "range_m": 30.4, "azimuth_deg": -2.5},
             {"class": "Bus or Truck", "score": 0.8, "range_m": 12.5, "azimuth_deg": 10.0},

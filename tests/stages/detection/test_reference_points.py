@@ -94,3 +94,34 @@ def test_the_local_map_is_sampled_around_each_reference():
     rng, az = head.sample_local(fmap, fine[[20 * 14 + 5]].unsqueeze(0)).reshape(2, 9)
     assert torch.allclose(rng, torch.tensor([19.0] * 3 + [20.0] * 3 + [21.0] * 3), atol=1e-4)
     assert torch.allclose(az, torch.tensor([4.0, 5.0, 6.0] * 3), atol=1e-4)
+
+
+def test_the_window_sets_the_sampled_patch():
+    fine = cell_refs([(32, 14)], DEMO_AXES, (64, 27))
+    head = DetrHead([16], [32], 2, cell_refs([(8, 4)], DEMO_AXES, (64, 27)),
+                    SCALES["azimuth_deg"], d_model=16, n_queries=5, layers=2, heads=2, ffn=32,
+                    local=(2, (32, 14), fine), window=5)
+    fmap = torch.stack([torch.arange(32.0)[:, None].expand(32, 14),
+                        torch.arange(14.0)[None, :].expand(32, 14)]).unsqueeze(0)
+    head.local_proj = torch.nn.Identity()
+    rng, az = head.sample_local(fmap, fine[[20 * 14 + 5]].unsqueeze(0)).reshape(2, 25)
+    assert torch.allclose(rng, torch.arange(18.0, 23.0).repeat_interleave(5), atol=1e-4)
+    assert torch.allclose(az, torch.arange(3.0, 8.0).repeat(5), atol=1e-4)
+
+
+def test_the_input_frame_can_be_the_local_map():
+    from schemas.detect import DetectConfig
+    from stages.detection.head import build_head, memory_levels
+    from stages.nn.radar_encoder import RadarEncoder
+
+    torch.manual_seed(0)
+    encoder = RadarEncoder(5, grid=(2, 2), output_stride=8).eval()
+    x = torch.randn(2, 5, 64, 27)
+    levels = memory_levels(encoder, x, "pyramid", "input")
+    assert torch.equal(levels[-1], x.flatten(2).transpose(1, 2))     # bins, channels
+    head = build_head(DetectConfig(local="input", window=5, d_model=16, ffn=32, n_queries=4),
+                      encoder, (64, 27), DEMO_AXES)
+    assert head.local == (5, (64, 27))
+    out = head(levels)["layers"][-1]
+    assert out[1].shape == (2, 4, 8)
+

@@ -98,3 +98,16 @@ def test_global_normalisers_make_ranks_average_to_the_one_process_loss():
     # Each rank normalising by its own box count (the old behaviour) is not the same loss.
     local = [crit(out(r), targets[r::world]) for r in range(world)]
     assert float(sum(local) / world) != pytest.approx(float(whole), rel=1e-3)
+
+
+def test_the_position_weight_scales_range_azimuth_x_y_in_matching_and_loss():
+    outputs, targets = _batch(seed=3)
+    scale = torch.tensor([3.0] * 4 + [1.0] * 4)
+    scaled_out = [(lg, bx * scale) for lg, bx in outputs]
+    scaled_tgt = [(c, x * scale) for c, x in targets]
+    with torch.no_grad():
+        weighted = SetCriterion(K, w_pos=3.0)({"layers": outputs}, targets)
+        assert weighted.item() == pytest.approx(
+            _reference_loss(scaled_out, scaled_tgt, SetCriterion(K)).item(), rel=1e-5)
+        assert weighted.item() != pytest.approx(
+            SetCriterion(K)({"layers": outputs}, targets).item(), rel=1e-3)

@@ -27,7 +27,7 @@ class DetectConfig(Section):
     # to): stem = conv1's stride-2 map, layer1 = stride 4 (decision 0193); input = the
     # standardised radar frame itself, its range x azimuth bins (decision 0194).
     local: Literal["none", "stem", "layer1", "input"] = "input"
-    window: Annotated[int, Field(ge=1, le=15)] = 5   # cells per side of the sampled patch (0194)
+    window: Annotated[int, Field(ge=1, le=15)] = 7   # cells per side of the sampled patch (0194)
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128

@@ -104,7 +104,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   enabled: false          # true: train it and score it beside the captions (decisions 0190, 0192)
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4) | fine (layer1-4)
   local: input            # none | stem | layer1 | input: the finer map the box read-out samples (decisions 0193, 0194)
-  window: 5               # cells per side of the patch sampled around each reference (decision 0194)
+  window: 7               # cells per side of the patch sampled around each reference (decision 0194)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128

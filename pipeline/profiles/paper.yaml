@@ -47,7 +47,7 @@ align:
 detect:
   local: layer1   # stride 4 (64 x 27 cells, 1.85 m x 4 deg as the demo's stem map); conv1's
                   # 128 x 54 x 64 map would be 1.7 MB a frame in the frozen cache (decision 0193),
-                  # `input` and window 5 (the demo default, decision 0194) are unmeasured here
+                  # `input` and window 7 (the demo default, decision 0194) are unmeasured here
   window: 3
 
 finetune:

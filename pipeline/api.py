@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import shlex
 from collections.abc import AsyncIterator, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,14 +98,10 @@ class Pipeline:
 
     def command(self, *args: str) -> str:
         """The `pipeline` command line for this config (what a user would type)."""
-        words = ["pipeline", *args]
-        if self._config_arg is not None:
-            words += ["-c", self._config_arg]
-        for item in self._overrides:
-            words += ["-s", item]
-        if self._store_arg is not None:
-            words += ["--store", str(self._store_arg)]
-        return shlex.join(words)
+        from .config import command_line
+
+        return command_line(*args, config=self._config_arg, sets=self._overrides,
+                            store=self._store_arg)
 
     def artifact(self, stage: str, compute: bool = False) -> ArtifactRef:
         """The config's artifact of `stage`: local if committed, else on the remote. With

@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from stages.captioning.table1 import ci_text
+
 REPRODUCED, CONTRADICTED, INCONCLUSIVE = "reproduced", "contradicted", "inconclusive"
 HELD_OUT = ("fog", "lightsnow")
 RADAR_FLOOR = 0.44      # C1: the paper's radar F1 in its worst condition
@@ -283,10 +285,6 @@ def _num(v, digits: int = 3) -> str:
     return "—" if v is None else f"{v:+.{digits}f}" if digits < 0 else f"{v:.{digits}f}"
 
 
-def _ci(ci) -> str:
-    return "" if not ci or None in ci else f" [{ci[0]:.3f}, {ci[1]:.3f}]"
-
-
 def render_markdown(claims: list[Claim], meta: dict) -> str:
     lines = ["# The paper's claims on this run", "",
              f"Split scored: **{meta.get('split', '?')}** · CIs: {meta.get('level', 0.95):.0%}, "
@@ -300,7 +298,7 @@ def render_markdown(claims: list[Claim], meta: dict) -> str:
              "| Claim | Verdict | Paper | This run (point [CI]) |", "|---|---|---|---|"]
     for c in claims:
         first = next((p for p in c.parts if p.value is not None), None)
-        fig = "—" if first is None else f"{first.test}: {first.value:.3f}{_ci(first.ci)}"
+        fig = "—" if first is None else f"{first.test}: {first.value:.3f}{ci_text(first.ci, 3)}"
         lines.append(f"| **{c.id}** {c.statement} | **{c.verdict}** | {c.paper} | {fig} |")
     lines.append("")
     for c in claims:

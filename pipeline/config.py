@@ -17,6 +17,22 @@ DEFAULT_PROFILE = PROFILES / "demo.yaml"
 RUN_KEYS = ("remote",)
 
 
+def command_line(*args: str, config: str | Path | None = None, sets: typing.Iterable[str] = (),
+                 store: str | Path | None = None) -> str:
+    """The `pipeline ARGS -c CONFIG -s ITEM... --store STORE` line a user would type (quoted for
+    a POSIX shell): what error messages and reports tell them to run."""
+    words = ["pipeline", *args]
+    if config is not None:
+        words += ["-c", str(config)]
+    for item in sets:
+        words += ["-s", item]
+    if store is not None:
+        words += ["--store", str(store)]
+    import shlex
+
+    return shlex.join(words)
+
+
 @dataclass
 class LoadedConfig:
     config: Any                     # the validated root model (PipelineConfig by default)

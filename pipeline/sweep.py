@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import shlex
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,14 +107,10 @@ class SweepRequest:
     echo: Callable[[str], None] = field(default=lambda line: None)
 
     def command(self, *args: str, sets: Sequence[str] = ()) -> str:
-        words = ["pipeline", *args]
-        if self.config:
-            words += ["-c", str(self.config)]
-        for item in (*self.sets, *sets):
-            words += ["-s", item]
-        if self.store is not None:
-            words += ["--store", str(self.store.root)]
-        return " ".join(shlex.quote(w) for w in words)
+        from .config import command_line
+
+        return command_line(*args, config=self.config or None, sets=(*self.sets, *sets),
+                            store=None if self.store is None else self.store.root)
 
 
 def _load(req: SweepRequest, sets: Sequence[str], what: str):

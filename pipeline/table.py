@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import re
-import shlex
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,14 +121,11 @@ class TableRequest:
 
     def run_command(self, variant: Variant) -> str:
         """The `pipeline run` command that computes one variant's score."""
-        words = ["pipeline", "run", "--until", "score"]
-        if self.config:
-            words += ["-c", str(self.config)]
-        for item in (*self.sets, *variant.overrides):
-            words += ["-s", item]
-        if self.store is not None:
-            words += ["--store", str(self.store.root)]
-        return " ".join(shlex.quote(w) for w in words)
+        from .config import command_line
+
+        return command_line("run", "--until", "score", config=self.config or None,
+                            sets=(*self.sets, *variant.overrides),
+                            store=None if self.store is None else self.store.root)
 
 
 def _plans(req: TableRequest, variant: Variant):

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.captioning import metrics, parse
+from stages.captioning.table1 import fmt
 from stages.common.jsonl import InputError, read_jsonl
 
 BOXES_FILE = "boxes.jsonl"
@@ -109,7 +110,7 @@ def score_head(detect_dir: Path, probes: Mapping[str, object], captions: list[di
 
 
 def _f(v, digits=3) -> str:
-    return "—" if v is None else f"{v:.{digits}f}"
+    return fmt(v, digits)
 
 
 def report_section(head: dict) -> str:

@@ -236,8 +236,11 @@ def main() -> None:
     ap.add_argument("--align", type=Path, default=None, help="an align output dir instead")
     ap.add_argument("-p", action="append", default=[],
                     help="detect_predict.KEY=VALUE for every run")
-    ap.add_argument("--near-m", type=float, default=4.0, help="near-pair gate, range (m)")
-    ap.add_argument("--near-deg", type=float, default=8.0, help="near-pair gate, azimuth (deg)")
+    from stages.captioning.metrics import NEAR_AZIMUTH_DEG, NEAR_RANGE_M
+
+    ap.add_argument("--near-m", type=float, default=NEAR_RANGE_M, help="near-pair gate, range (m)")
+    ap.add_argument("--near-deg", type=float, default=NEAR_AZIMUTH_DEG,
+                    help="near-pair gate, azimuth (deg)")
     args = ap.parse_args()
     base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
     pbase = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.p)}

@@ -16,10 +16,18 @@ from .sectors import WIDTH_DEG
 from .vocab import WORD_ID
 
 STATS = ("tp", "n_pred", "n_gt", "range_abs", "range_n", "az_abs", "az_n", "bearing_ok",
-         "bearing_n", "halluc", "failed", "frames")
+         "bearing_n", "halluc", "failed", "frames", "near_n", "near_range_abs", "near_az_abs",
+         "near_az_n")
 _C = {name: i for i, name in enumerate(STATS)}
 METRICS = ("f1", "precision", "recall", "range_mae", "bearing_acc", "azimuth_mae",
-           "hallucination", "parse_failure_rate")
+           "hallucination", "parse_failure_rate", "near_share", "near_range_mae",
+           "near_azimuth_mae")
+# The *near* pairs: matched pairs that are the same object as a detector's true positive would
+# be, |Δrange| <= NEAR_RANGE_M and |Δazimuth| <= NEAR_AZIMUTH_DEG (the same sector when a
+# caption gives no azimuth). The plain MAEs average every class-gated pair, a missed object
+# paired with another of its class included; the near ones measure localisation alone, with
+# near_share saying how many pairs that is (decision 0212).
+NEAR_RANGE_M, NEAR_AZIMUTH_DEG = 4.0, 8.0
 # Hungarian cost = |Δrange| + AZ_TIEBREAK·|Δazimuth°|: range decides, azimuth breaks ties.
 AZ_TIEBREAK = 1e-3
 _MISSING_RANGE_COST = 1e6  # an object without a range is matched last, and not in the MAE
@@ -95,9 +103,15 @@ def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[Pa
     dr, da = np.abs(pr[pi] - gr[gi]), np.abs(pa[pi] - ga[gi])
     has_r, has_a = np.isfinite(dr), np.isfinite(da)
     has_s = (ps[pi] >= 0) & (gs[gi] >= 0)
+    same_place = np.where(has_a, np.where(has_a, da, np.inf) <= NEAR_AZIMUTH_DEG,
+                          has_s & (ps[pi] == gs[gi]))
+    near = has_r & (np.where(has_r, dr, np.inf) <= NEAR_RANGE_M) & same_place
     for col, weights in (("range_abs", np.where(has_r, dr, 0.0)), ("range_n", has_r),
                          ("az_abs", np.where(has_a, da, 0.0)), ("az_n", has_a),
-                         ("bearing_ok", has_s & (ps[pi] == gs[gi])), ("bearing_n", has_s)):
+                         ("bearing_ok", has_s & (ps[pi] == gs[gi])), ("bearing_n", has_s),
+                         ("near_n", near), ("near_range_abs", np.where(near, dr, 0.0)),
+                         ("near_az_abs", np.where(near & has_a, da, 0.0)),
+                         ("near_az_n", near & has_a)):
         out[:, _C[col]] = np.bincount(frame, weights=weights.astype(float), minlength=n)
     return out
 
@@ -119,6 +133,9 @@ def metrics_from_sums(s: np.ndarray) -> dict[str, np.ndarray]:
         "azimuth_mae": _ratio(c["az_abs"], c["az_n"]),
         "hallucination": _ratio(c["halluc"], c["n_pred"]),
         "parse_failure_rate": _ratio(c["failed"], c["frames"]),
+        "near_share": _ratio(c["near_n"], c["range_n"]),
+        "near_range_mae": _ratio(c["near_range_abs"], c["near_n"]),
+        "near_azimuth_mae": _ratio(c["near_az_abs"], c["near_az_n"]),
     }
 
 

@@ -10,7 +10,11 @@ from typing import Any
 ROWS = (("Class F1", "f1", 3, True), ("Precision", "precision", 3, True),
         ("Recall", "recall", 3, True), ("Range MAE (m)", "range_mae", 1, False),
         ("Bearing acc.", "bearing_acc", 3, True), ("Azimuth MAE (°)", "azimuth_mae", 1, False),
-        ("Hallucination", "hallucination", 3, False))
+        ("Hallucination", "hallucination", 3, False),
+        # beyond the paper: localisation on the pairs that are the same object (decision 0212)
+        ("Near pairs (share)", "near_share", 3, True),
+        ("Range MAE, near pairs (m)", "near_range_mae", 1, False),
+        ("Azimuth MAE, near pairs (°)", "near_azimuth_mae", 1, False))
 
 
 def fmt(v: Any, digits: int) -> str:

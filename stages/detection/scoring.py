@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.captioning import metrics, parse
+from stages.captioning.metrics import NEAR_AZIMUTH_DEG, NEAR_RANGE_M
 from stages.captioning.table1 import fmt
 from stages.common.jsonl import InputError, read_jsonl
 
@@ -121,7 +122,11 @@ def report_section(head: dict) -> str:
              f"F1 {_f(o['f1'])}, precision {_f(o['precision'])}, recall {_f(o['recall'])}, "
              f"range MAE {_f(o['range_mae'], 2)} m and azimuth MAE {_f(o['azimuth_mae'], 2)}° "
              f"on matched objects, hallucination {_f(o['hallucination'])}; count RMSE "
-             f"{_f(head['counting']['count_rmse'], 2)}.", ""]
+             f"{_f(head['counting']['count_rmse'], 2)}. On the near pairs (the same object: "
+             f"within {NEAR_RANGE_M:g} m and {NEAR_AZIMUTH_DEG:g}°; {_f(o.get('near_share'))} "
+             f"of the matched pairs) range MAE {_f(o.get('near_range_mae'), 2)} m, azimuth MAE "
+             f"{_f(o.get('near_azimuth_mae'), 2)}°: the rest of the matched-object error is "
+             "missed or spurious objects paired with another of their class.", ""]
     diffs = [("F1", "the captioner", head.get("vs_model")),
              ("F1", "the prior", head.get("vs_prior")),
              *((label, "the captioner", (head.get("vs_model_mae") or {}).get(m))

@@ -13,7 +13,7 @@ from stages import captions, score
 from stages.common.jsonl import InputError
 
 KEYS = {"f1", "precision", "recall", "range_mae", "bearing_acc", "azimuth_mae", "hallucination",
-        "parse_failure_rate", "n_frames"}
+        "parse_failure_rate", "near_share", "near_range_mae", "near_azimuth_mae", "n_frames"}
 SEQS = {1: ("train", "normal"), 5: ("val", "normal"), 38: ("test", "fog"),
         46: ("test", "heavy_snow")}
 

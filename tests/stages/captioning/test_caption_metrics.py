@@ -43,6 +43,29 @@ def test_hand_computed_frames():
     assert np.isnan(per_frame["f1"][1])  # nothing to find, nothing predicted: undefined
 
 
+def test_near_pairs_split_localisation_from_wrong_objects():
+    # sedans: 10<->12 (2 m, 3 deg: near), 30<->45 (15 m: a missed object paired with another,
+    # not near), truck 50<->52 at 9 deg (outside the azimuth gate)
+    gt = [[J("sedan", 10, 0), J("sedan", 30, 5), J("truck", 50, 0)]]
+    pred = [[J("sedan", 12, 3), J("sedan", 45, 5), J("truck", 52, 9)]]
+    m = metrics.summarise(metrics.frame_stats(gt, pred))
+    assert m["range_mae"] == pytest.approx((2 + 15 + 2) / 3)
+    assert m["near_share"] == pytest.approx(1 / 3)
+    assert (m["near_range_mae"], m["near_azimuth_mae"]) == (2.0, 3.0)
+    # the gates are inclusive: 4 m and 8 deg exactly are near
+    m = metrics.summarise(metrics.frame_stats([[J("sedan", 10, 0)]], [[J("sedan", 14, 8)]]))
+    assert m["near_share"] == 1.0 and m["near_azimuth_mae"] == 8.0
+    # prose (no azimuth): near = within 4 m and in the same sector; no near azimuth MAE
+    gt = [[P("sedan", 10, None, 3), P("sedan", 30, None, 0)]]
+    pred = [[P("sedan", 11, None, 3), P("sedan", 31, None, 1)]]
+    m = metrics.summarise(metrics.frame_stats(gt, pred))
+    assert m["near_share"] == 0.5 and m["near_range_mae"] == 1.0
+    assert m["near_azimuth_mae"] is None
+    # no pairs: undefined
+    m = metrics.summarise(metrics.frame_stats([[J("sedan", 10, 0)]], [[]]))
+    assert m["near_share"] is None and m["near_range_mae"] is None
+
+
 def test_matching_is_on_range_first_then_azimuth():
     gt = [[J("sedan", 10, 40), J("sedan", 11, -40)]]
     pred = [[J("sedan", 10, -40), J("sedan", 11, 40)]]

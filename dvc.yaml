@@ -158,6 +158,7 @@ stages:
     - stages/vlm/tokenizer.py
     - stages/vlm/vision.py
     - .pipeline/refs/captions.json
+    - .pipeline/refs/ingest.json
     outs:
     - .pipeline/refs/lm_prior.json:
         cache: false

@@ -144,7 +144,7 @@ lm_prior:
   kv_heads: 2
   batch_size: 32
   lr: 0.002
-  vision: false           # true: pretrain as a VLM, own vision tower on rendered scenes (0200)
+  vision: true            # pretrain as a VLM, own vision tower on rendered scenes (0200, 0213)
   corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)
   holdout: 64             # of them, held out: caption loss with true vs shuffled images
   text_fraction: 0.5      # share of each batch that is text-only train captions (empty slot)
@@ -162,7 +162,7 @@ finetune:
   lora_dropout: 0.0
   precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
   encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
-  epochs: 6               # chosen on the val caption loss (docs/performance.md)
+  epochs: 4               # chosen on the val caption loss (decision 0213)
   batch_size: 16
   lr: 0.002
   projector_lr: null      # null: same as lr

@@ -23,7 +23,7 @@ class FinetuneConfig(Section):
     # The trainable encoder of the camera / radar_scratch baselines under bf16 autocast (the LM
     # stays at `precision`): a ResNet-18 forward+backward is ~4x faster in bf16 on AMX.
     encoder_precision: Precision = "float32"
-    epochs: Epochs = 6  # demo: chosen by the val caption loss (docs/performance.md)
+    epochs: Epochs = 4  # demo: chosen by the val caption loss (decision 0213)
     batch_size: BatchSize = 16  # global batch (split over nproc ranks)
     lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4
     # projector (+ camera encoder); None = lr (decision 0085)

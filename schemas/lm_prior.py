@@ -24,8 +24,9 @@ class LmPriorConfig(Section):
     lr: LearningRate = 2e-3
     # VLM pretraining (decision 0200): the model's own vision tower + merger learn, jointly with
     # the LM, to caption rendered random scenes (none a dataset frame) in the captions format.
-    # Off by default until it wins on val (decision 0200); the test profile turns it on.
-    vision: bool = False
+    # On: Stage 2's val caption loss 0.362 vs 0.384 text-only, val F1 0.577 vs 0.571 (decision
+    # 0213); false = the text-only pretraining of decision 0080.
+    vision: bool = True
     corpus_size: Count = 2000     # rendered scenes (stages/kradar/camera_corpus.py)
     holdout: int = Field(64, ge=0, le=100_000)  # of them, held out: true vs shuffled image loss
     text_fraction: Fraction = 0.5  # share of each batch that is text-only train captions

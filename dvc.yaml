@@ -320,6 +320,7 @@ stages:
     - stages/vlm/captioner.py
     - stages/vlm/checkpoint.py
     - stages/vlm/data.py
+    - stages/vlm/encoders.py
     - stages/vlm/features.py
     - stages/vlm/generate.py
     - stages/vlm/loading.py
@@ -372,6 +373,7 @@ stages:
     - stages/vlm/__init__.py
     - stages/vlm/captioner.py
     - stages/vlm/data.py
+    - stages/vlm/encoders.py
     - stages/vlm/features.py
     - stages/vlm/generate.py
     - stages/vlm/loading.py

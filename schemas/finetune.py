@@ -11,8 +11,10 @@ from .base import (BatchSize, Epochs, Fraction, ImageSize, LearningRate, Outputs
 
 class FinetuneConfig(Section):
     # radar: the frozen Stage 1 encoder; camera: the paper's unfrozen camera baseline;
-    # radar_scratch: Stage 1's radar encoder untrained, trained end to end here (no alignment)
-    encoder: Literal["radar", "camera", "radar_scratch"] = "radar"
+    # radar_scratch: Stage 1's radar encoder untrained, trained end to end here (no alignment);
+    # radar_tuned: Stage 1's aligned encoder and projector as the start, trained on here (beyond
+    # the paper, which freezes it; decision 0215)
+    encoder: Literal["radar", "camera", "radar_scratch", "radar_tuned"] = "radar"
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)

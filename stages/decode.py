@@ -51,7 +51,10 @@ def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
     frame_ids = [r["frame_id"] for r in held]
     # A val/test frame whose sensor input could not be read is not encoded: its prediction is
     # empty and says why (`no_input`), so score counts it as a frame without radar (decision 0160).
-    sensor = json.loads(inputs["finetune"].file("config.json").read_text())["encoder"]
+    from stages.vlm.encoders import SENSOR_OF_ENCODER
+
+    sensor = SENSOR_OF_ENCODER[json.loads(inputs["finetune"].file("config.json").read_text())
+                               ["encoder"]]
     bad = bad_frames(inputs, sensor)
     good, masked = usable(frame_ids, bad)
     if masked:
@@ -107,6 +110,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     kept so the swap test can run substituted inputs through it."""
     from safetensors.torch import load_file
 
+    from stages.vlm.encoders import END_TO_END_RADAR
     from stages.vlm.sensors import (camera_records, device, encode_radar,
                                     radar_encoder_and_frames)
     from stages.nn.camera_encoder import CameraEncoder
@@ -127,7 +131,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
         features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors",
                                       precision))
-    elif ft_config["encoder"] == "radar_scratch":  # trained end to end in Stage 2 (no Stage 1)
+    elif ft_config["encoder"] in END_TO_END_RADAR:  # trained in Stage 2 (from scratch / tuned)
         from stages.training.checkpoint import build_align_modules
         from stages.training.data import RadarFrames, load_stats
 

@@ -5,7 +5,8 @@ the caption tokens, the radar tokens sitting in the image slot of the schema pro
 Camera baseline (`encoder: camera`): a camera ResNet-18 trained end to end with a fresh projector,
 no Stage 1. `encoder: radar_scratch` is the same for radar: the Stage 1 architecture (from the
 align config) with fresh weights, trained end to end in Stage 2 (the paper's "without alignment"
-ablation, claim C7). Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
+ablation, claim C7); `encoder: radar_tuned` starts it, and the projector, from Stage 1's weights
+(beyond the paper). Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
 gradients averaged over ranks after each backward.
 
 Because the radar encoder is frozen, its tokens are computed once per frame (cached in scratch)
@@ -24,6 +25,7 @@ from artifacts.view import Artifact
 from schemas.finetune import FinetuneConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import log, track
+from stages.vlm.encoders import END_TO_END_RADAR, SENSOR_OF_ENCODER
 from stages.vlm.sensors import camera_records, device, encode_radar
 from typing import Annotated, NotRequired, TypedDict
 from stages.common.inputs import Reads
@@ -65,7 +67,7 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
     fmt = caption_format(caps)
     records = read_captions(caps.file("captions.jsonl"), fmt)
     # Frames whose sensor input could not be read are masked (decision 0160).
-    bad = bad_frames(inputs, cfg.encoder)
+    bad = bad_frames(inputs, SENSOR_OF_ENCODER[cfg.encoder])
     (train, n_train_bad), (val, n_val_bad) = (_masked(split(records, s), bad)
                                               for s in ("train", "val"))
     if n_train_bad or n_val_bad:
@@ -92,7 +94,7 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
             job["val_features"] = str(encode_radar(inputs, job["val_frame_ids"],
                                                    scratch / "features_val.safetensors",
                                                    precision))
-    elif cfg.encoder == "radar_scratch":
+    elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
     else:
@@ -135,6 +137,10 @@ def build_captioner(job: dict, trainable: bool):
 
         torch.manual_seed(cfg["seed"])
         encoder, projector, _ = build_align_modules(align_config)
+        n_tokens = encoder.n_tokens
+    elif cfg["encoder"] == "radar_tuned":  # Stage 1's weights, trained on
+        encoder, projector, _ = load_align(Path(job["align_dir"]))
+        encoder.requires_grad_(True)
         n_tokens = encoder.n_tokens
     else:
         torch.manual_seed(cfg["seed"])
@@ -294,7 +300,7 @@ def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str, tok):
 
         feats = load_file(job[f"{prefix}features"])["tokens"]
         return (lambda idx: feats[idx]), targets
-    if cfg.encoder == "radar_scratch":
+    if cfg.encoder in END_TO_END_RADAR:
         from stages.training.data import RadarFrames, load_stats
 
         radar = RadarFrames(Path(job["project_dir"]), job[f"{prefix}frame_ids"],

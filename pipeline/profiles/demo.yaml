@@ -156,7 +156,7 @@ lm_prior:
   workers: 2              # rendering processes; the corpus does not depend on it
 
 finetune:
-  encoder: radar          # radar | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch
+  encoder: radar          # radar | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch | radar_tuned (0215)
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0

@@ -174,6 +174,30 @@ def test_radar_from_scratch_end_to_end(stage_inputs, tmp_path):
     assert dec["n_frames"] > 0 and len(dec["files"]) == 3
 
 
+def test_radar_tuned_starts_from_stage1_and_trains_it(stage_inputs, tmp_path):
+    """encoder: radar_tuned: Stage 1's encoder and projector as the start, trained on in Stage 2;
+    decode runs the tuned encoder."""
+    from safetensors.torch import load_file
+
+    from stages import decode, finetune
+
+    root, inputs, records = stage_inputs
+    out = finetune.run(_cfg(encoder="radar_tuned", epochs=1, lr=1e-4), inputs, tmp_path / "ft",
+                       tmp_path / "ft_scratch", vlm=VLM)
+    assert out["encoder"] == "radar_tuned"
+    tuned = load_file(str(tmp_path / "ft" / "encoder.safetensors"))
+    stage1 = load_file(str(inputs["align"].file("encoder.safetensors")))
+    convs = [k for k in tuned if k.endswith("weight") and tuned[k].ndim == 4]
+    moved = [float((tuned[k] - stage1["encoder." + k]).abs().max()) for k in convs]
+    assert max(moved) > 0                                    # trained
+    assert all(torch.allclose(tuned[k], stage1["encoder." + k], atol=0.05) for k in convs)
+
+    inputs = {**inputs, "finetune": Artifact("finetune", "f" * 64, tmp_path / "ft", {"outputs": out})}
+    dec = decode.run(DecodeConfig(max_new_tokens=6, batch_size=8), inputs, tmp_path / "dec",
+                     tmp_path / "dec_scratch", vlm=VLM)
+    assert dec["n_frames"] > 0 and len(dec["files"]) == 3
+
+
 def test_val_split_caption_loss_is_recorded_every_epoch(stage_inputs):
     from stage2_synth import encoder_tokens, write_features
 

@@ -293,7 +293,11 @@ def render_markdown(claims: list[Claim], meta: dict) -> str:
              f"{meta.get('sequences_per_weather', {})}", "",
              "A verdict is decided by CIs, never by a point estimate: *reproduced* when every "
              "part's CI lies on the paper's side, *contradicted* when any part's CI lies on the "
-             "other side, *inconclusive* otherwise (pipeline/claims.py). Weather figure: "
+             "other side, *inconclusive* otherwise (pipeline/claims.py). The CIs resample the "
+             "scored sequences and frames of one trained model per configuration: they hold "
+             "no training-seed noise, so a verdict that a second seed would not repeat can "
+             "still read *reproduced* (rerun with another `*.seed` to check; "
+             "docs/performance.md has the detection head over three seeds). Weather figure: "
              "table1_weather.png.", "",
              "| Claim | Verdict | Paper | This run (point [CI]) |", "|---|---|---|---|"]
     for c in claims:

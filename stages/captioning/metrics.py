@@ -103,12 +103,12 @@ def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[Pa
     dr, da = np.abs(pr[pi] - gr[gi]), np.abs(pa[pi] - ga[gi])
     has_r, has_a = np.isfinite(dr), np.isfinite(da)
     has_s = (ps[pi] >= 0) & (gs[gi] >= 0)
-    same_place = np.where(has_a, np.where(has_a, da, np.inf) <= NEAR_AZIMUTH_DEG,
-                          has_s & (ps[pi] == gs[gi]))
-    near = has_r & (np.where(has_r, dr, np.inf) <= NEAR_RANGE_M) & same_place
+    same_sector = has_s & (ps[pi] == gs[gi])
+    # NaN (a missing range or azimuth) compares False: such a pair is never near
+    near = (dr <= NEAR_RANGE_M) & np.where(has_a, da <= NEAR_AZIMUTH_DEG, same_sector)
     for col, weights in (("range_abs", np.where(has_r, dr, 0.0)), ("range_n", has_r),
                          ("az_abs", np.where(has_a, da, 0.0)), ("az_n", has_a),
-                         ("bearing_ok", has_s & (ps[pi] == gs[gi])), ("bearing_n", has_s),
+                         ("bearing_ok", same_sector), ("bearing_n", has_s),
                          ("near_n", near), ("near_range_abs", np.where(near, dr, 0.0)),
                          ("near_az_abs", np.where(near & has_a, da, 0.0)),
                          ("near_az_n", near & has_a)):

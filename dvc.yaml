@@ -115,6 +115,46 @@ stages:
     - .pipeline/refs/captions.json:
         cache: false
         persist: true
+  siglip_prior:
+    cmd: pipeline run --only siglip_prior -c params.yaml
+    params:
+    - params.yaml:
+      - siglip_prior
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/siglip_prior.py
+    - schemas/teacher.py
+    - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
+    - stages/common/__init__.py
+    - stages/common/frames.py
+    - stages/common/inputs.py
+    - stages/common/jsonl.py
+    - stages/common/progress.py
+    - stages/kradar/__init__.py
+    - stages/kradar/camera.py
+    - stages/kradar/camera_corpus.py
+    - stages/kradar/geometry.py
+    - stages/kradar/scene.py
+    - stages/kradar/weather.py
+    - stages/siglip_prior.py
+    - stages/training/__init__.py
+    - stages/training/ddp.py
+    - stages/training/optim.py
+    - stages/training/precision.py
+    - stages/training/schedule.py
+    - stages/vlm/__init__.py
+    - stages/vlm/siglip.py
+    - .pipeline/refs/ingest.json
+    outs:
+    - .pipeline/refs/siglip_prior.json:
+        cache: false
+        persist: true
   lm_prior:
     cmd: pipeline run --only lm_prior -c params.yaml
     params:
@@ -161,46 +201,6 @@ stages:
     - .pipeline/refs/ingest.json
     outs:
     - .pipeline/refs/lm_prior.json:
-        cache: false
-        persist: true
-  siglip_prior:
-    cmd: pipeline run --only siglip_prior -c params.yaml
-    params:
-    - params.yaml:
-      - siglip_prior
-    deps:
-    - artifacts/__init__.py
-    - artifacts/view.py
-    - schemas/__init__.py
-    - schemas/base.py
-    - schemas/siglip_prior.py
-    - schemas/teacher.py
-    - stages/__init__.py
-    - stages/captioning/__init__.py
-    - stages/captioning/sectors.py
-    - stages/captioning/vocab.py
-    - stages/common/__init__.py
-    - stages/common/frames.py
-    - stages/common/inputs.py
-    - stages/common/jsonl.py
-    - stages/common/progress.py
-    - stages/kradar/__init__.py
-    - stages/kradar/camera.py
-    - stages/kradar/camera_corpus.py
-    - stages/kradar/geometry.py
-    - stages/kradar/scene.py
-    - stages/kradar/weather.py
-    - stages/siglip_prior.py
-    - stages/training/__init__.py
-    - stages/training/ddp.py
-    - stages/training/optim.py
-    - stages/training/precision.py
-    - stages/training/schedule.py
-    - stages/vlm/__init__.py
-    - stages/vlm/siglip.py
-    - .pipeline/refs/ingest.json
-    outs:
-    - .pipeline/refs/siglip_prior.json:
         cache: false
         persist: true
   teacher:

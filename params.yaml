@@ -145,6 +145,7 @@ lm_prior:
   batch_size: 32
   lr: 0.002
   vision: true            # pretrain as a VLM, own vision tower on rendered scenes (0200, 0213)
+  vision_tower: own       # own = its ViT from scratch; siglip = siglip_prior's tower, frozen (0218)
   corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)
   holdout: 64             # of them, held out: caption loss with true vs shuffled images
   text_fraction: 0.5      # share of each batch that is text-only train captions (empty slot)

@@ -137,6 +137,16 @@ class Pipeline:
                         remote=self.remote)
         return [r.as_json() for r in runner.run(to_run, needed)]
 
+    def stage_inputs(self, stage: str) -> dict[str, Any]:
+        """What `stage`'s `run` receives as `inputs`, exactly as the runner builds it (only the
+        sequences it reads, data roots resolved): for running a stage's library code by hand,
+        as `bench/` does. Every input must be committed in the local store."""
+        from .registry import load_table
+        from .runner import Runner
+
+        return Runner(self.store, self.loaded.config, load_table(), self.plans)._inputs(
+            self.plans[stage])
+
     # -- reading ----------------------------------------------------------------------------
     def _entry(self, ref: ArtifactRef, rel: str) -> dict[str, Any]:
         m = ref.manifest

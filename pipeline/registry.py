@@ -75,7 +75,9 @@ def _lm_prior_enabled(cfg: PipelineConfig) -> bool:
 
 
 def _lm_prior_inputs(cfg: PipelineConfig) -> tuple[str, ...]:
-    return ("captions",) + (("ingest",) if cfg.lm_prior.vision else ())
+    siglip = cfg.lm_prior.vision and cfg.lm_prior.vision_tower == "siglip"
+    return (("captions",) + (("ingest",) if cfg.lm_prior.vision else ())
+            + (("siglip_prior",) if siglip and _siglip_prior_enabled(cfg) else ()))
 
 
 def _with_lm_prior(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
@@ -147,12 +149,13 @@ STAGES: tuple[StageSpec, ...] = (
     StageSpec("project", "stages.project", _always("ingest"), partitioned=True,
               per_sequence=True, shared_splits=("train",)),
     StageSpec("captions", "stages.captions", _always("ingest"), per_sequence=True),
-    # With lm_prior.vision it renders its own scenes at the ingest artifact's camera geometry.
-    StageSpec("lm_prior", "stages.lm_prior", _lm_prior_inputs, enabled=_lm_prior_enabled,
-              extra_sections=("vlm", "captions"), reads=_splits("train")),
     # Its recipe reads only the val frames (a transfer measurement) and the geometry.
     StageSpec("siglip_prior", "stages.siglip_prior", _always("ingest"),
               enabled=_siglip_prior_enabled, reads=_splits("val")),
+    # With lm_prior.vision it renders its own scenes at the ingest artifact's camera geometry;
+    # with lm_prior.vision_tower=siglip, through siglip_prior's tower.
+    StageSpec("lm_prior", "stages.lm_prior", _lm_prior_inputs, enabled=_lm_prior_enabled,
+              extra_sections=("vlm", "captions"), reads=_splits("train")),
     StageSpec("teacher", "stages.teacher", _teacher_inputs, partitioned=True, per_sequence=True,
               reads=lambda cfg: tuple(cfg.teacher.splits)),
     # Not the LM prior: Stage 1 never runs the LM, so caption-format variants share one align

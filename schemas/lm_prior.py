@@ -4,6 +4,8 @@ scenes and their captions (its own vision tower filling the image slot), then fr
 paper freezes Qwen (decisions 0080, 0200)."""
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, ValidationInfo, field_validator
 
 from .base import (BatchSize, Count, Fraction, LearningRate, Outputs, Procs, Section, Seed, Steps,
@@ -27,6 +29,11 @@ class LmPriorConfig(Section):
     # On: Stage 2's val caption loss 0.362 vs 0.384 text-only, val F1 0.577 vs 0.571 (decision
     # 0213); false = the text-only pretraining of decision 0080.
     vision: bool = True
+    # Which tower fills the image slot in VLM pretraining: own = the model's own Qwen2.5-VL ViT
+    # + merger, trained from scratch with the LM (decision 0200); siglip = the demo SigLIP that
+    # `siglip_prior` trained (frozen), its patch tokens pooled to the image-token grid as
+    # `teacher` pools them for Stage 1, through a trained merger (decision 0218).
+    vision_tower: Literal["own", "siglip"] = "own"
     corpus_size: Count = 2000     # rendered scenes (stages/kradar/camera_corpus.py)
     holdout: int = Field(64, ge=0, le=100_000)  # of them, held out: true vs shuffled image loss
     text_fraction: Fraction = 0.5  # share of each batch that is text-only train captions

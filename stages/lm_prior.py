@@ -9,7 +9,11 @@ the radar tokens can override. Text-only (decision 0080) the image slot is empty
 merger fill the image slot — the same slot, with as many tokens, as Stage 2's radar tokens —
 with rendered random scenes (`stages.kradar.camera_corpus`, none a dataset frame), and learn
 jointly with the LM to caption them in the captions stage's format; a `text_fraction` of each
-batch stays text-only on the train-split captions.
+batch stays text-only on the train-split captions. With `vision_tower: siglip` (decision 0218)
+the image slot is filled instead by the demo SigLIP that `siglip_prior` trained, frozen: its
+patch tokens pooled to the image-token grid (as `teacher` pools them for Stage 1), through a
+merger (LayerNorm, Linear, GELU, Linear) trained with the LM, as LLaVA-style VLMs pair a
+pretrained vision encoder with an LM.
 """
 from __future__ import annotations
 
@@ -29,6 +33,7 @@ class Inputs(TypedDict):
     """The typed view of what `lm_prior` reads (stages/common/inputs.py)."""
     captions: Annotated[Artifact, Reads("train")]
     ingest: NotRequired[Annotated[Artifact, Reads("train")]]
+    siglip_prior: NotRequired[Artifact]
 
 
 def corpus(cfg: LmPriorConfig, captions: CaptionsConfig, geometry: str, fmt: str, size: int):
@@ -50,19 +55,21 @@ def corpus(cfg: LmPriorConfig, captions: CaptionsConfig, geometry: str, fmt: str
     return torch.from_numpy(images[:, 0]), texts
 
 
-def image_caption_loss(model, tok, fmt: str, images, captions: list[str], batch_size: int = 64):
+def image_caption_loss(model, tok, fmt: str, images, captions: list[str], batch_size: int = 64,
+                       encode=None):
     """Mean caption cross-entropy (caption tokens only, as Stage 2) of image–caption pairs, the
-    image tokens in the image slot."""
+    image tokens (`encode(images)`, by default the model's own tower) in the image slot."""
     import torch
 
     from stages.vlm.prompts import build_inputs, prompt_ids, target_ids
     from stages.vlm.vision import image_tokens
 
+    encode = encode or (lambda x: image_tokens(model, x.float()))
     model.eval()
     total = 0.0
     with torch.no_grad():
         for i in range(0, len(captions), batch_size):
-            tokens = image_tokens(model, images[i:i + batch_size].float())
+            tokens = encode(images[i:i + batch_size])
             prompt = prompt_ids(tok, fmt, tokens.shape[1])
             batch = build_inputs(model, prompt, tokens,
                                  [target_ids(tok, c) for c in captions[i:i + batch_size]],
@@ -100,13 +107,19 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     torch.manual_seed(cfg.seed)
     from transformers import Qwen2_5_VLForConditionalGeneration
 
+    own_tower = cfg.vision and cfg.vision_tower == "own"
     tower = (vision_config(vlm.hidden_size, cfg.image_tokens, cfg.patch_size, cfg.vision_width,
-                           cfg.vision_layers, cfg.vision_heads) if cfg.vision else None)
+                           cfg.vision_layers, cfg.vision_heads) if own_tower else None)
     config = small_config(len(tok), vlm.hidden_size, cfg.layers, cfg.heads, cfg.kv_heads,
                           token_ids=special_ids(tok), vision=tower)
     model = Qwen2_5_VLForConditionalGeneration(config)
-    if not cfg.vision:
+    if not own_tower:
         model.model.visual.requires_grad_(False)  # never run: radar tokens take the image slot
+    siglip, merger = None, None
+    if cfg.vision and cfg.vision_tower == "siglip":
+        siglip, merger = siglip_tower(inputs, vlm.hidden_size)
+    encode = ((lambda x: merger(x.float())) if merger is not None
+              else (lambda x: image_tokens(model, x.float())))
 
     render_s, n_text = 0.0, cfg.batch_size
     if cfg.vision:
@@ -114,8 +127,11 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
             raise ValueError("lm_prior.vision is true but no ingest artifact was given (the "
                              "camera geometry of the rendered scenes comes from it)")
         t0 = time.perf_counter()
+        size = siglip.config.image_size if siglip is not None else image_size(config)
         images, texts = corpus(cfg, captions, inputs["ingest"].outputs.get("geometry", "demo"),
-                               fmt, image_size(config))
+                               fmt, size)
+        if siglip is not None:  # frozen: its pooled tokens are computed once, not per step
+            images = siglip_tokens(siglip, images, cfg.image_tokens)
         render_s = time.perf_counter() - t0
         n_train = cfg.corpus_size - cfg.holdout
         pairs = [target_ids(tok, c) for c in texts[:n_train]]
@@ -128,6 +144,8 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     seqs = [prompt + target_ids(tok, r[fmt]) for r in train]
     pad = tok.pad_token_id
     params = [p for p in model.parameters() if p.requires_grad]
+    if merger is not None:
+        params += list(merger.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.01)
     gen = torch.Generator().manual_seed(cfg.seed)
     warmup = max(1, cfg.steps // 20)
@@ -147,7 +165,7 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
 
     def image_loss(n: int):
         idx = torch.randint(n_train, (n,), generator=gen).tolist()
-        batch = build_inputs(model, vl_prompt, image_tokens(model, images[idx].float()),
+        batch = build_inputs(model, vl_prompt, encode(images[idx]),
                              [pairs[i] for i in idx], pad, image_pad)
         return model(**batch, use_cache=False).loss
 
@@ -173,9 +191,9 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
         # against the same captions with the images of other scenes (rolled by one).
         hold = slice(n_train, None)
         metrics["holdout_caption_loss"] = image_caption_loss(model, tok, fmt, images[hold],
-                                                             texts[hold])
+                                                             texts[hold], encode=encode)
         metrics["holdout_caption_loss_shuffled"] = image_caption_loss(
-            model, tok, fmt, images[hold].roll(1, 0), texts[hold])
+            model, tok, fmt, images[hold].roll(1, 0), texts[hold], encode=encode)
     model.eval()
     model.save_pretrained(str(out / "model"))  # safetensors
     tail = losses[-max(1, len(losses) // 10):]
@@ -184,6 +202,42 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
                     "steps": float(cfg.steps), "seconds": seconds})
     if cfg.vision:
         metrics["render_seconds"] = render_s
+    if merger is not None:
+        from safetensors.torch import save_file
+
+        save_file(merger.state_dict(), str(out / "merger.safetensors"))
     return {"vocab_size": len(tok), "n_params": sum(p.numel() for p in model.parameters()),
             "vision": cfg.vision, "n_scenes": cfg.corpus_size if cfg.vision else 0,
             "metrics": metrics}
+
+
+def siglip_tower(inputs: Inputs, hidden_size: int):
+    """(the frozen demo SigLIP of `siglip_prior`, a fresh merger from its width to the LM's)."""
+    import torch
+    from torch import nn
+    from transformers import SiglipVisionModel
+
+    art = inputs.get("siglip_prior")
+    if art is None:
+        raise ValueError("lm_prior.vision_tower is 'siglip' but no siglip_prior artifact was "
+                         "given (siglip_prior.enabled is false or teacher.model_path is set); "
+                         "set lm_prior.vision_tower=own")
+    tower = SiglipVisionModel.from_pretrained(str(art.file("vision")), local_files_only=True,
+                                              torch_dtype=torch.float32)
+    tower.eval().requires_grad_(False)
+    d = tower.config.hidden_size
+    merger = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, hidden_size), nn.GELU(),
+                           nn.Linear(hidden_size, hidden_size))
+    return tower, merger
+
+
+def siglip_tokens(tower, pixels, n_tokens: int, batch_size: int = 128):
+    """(N, n_tokens, D) SigLIP patch tokens of `pixels`, pooled to the square token grid."""
+    import torch
+
+    from stages.vlm.siglip import pooled_tokens
+    from stages.vlm.vision import grid_side
+
+    side = grid_side(n_tokens)
+    return torch.cat([pooled_tokens(tower, pixels[i:i + batch_size].float(), (side, side))
+                      for i in range(0, len(pixels), batch_size)])

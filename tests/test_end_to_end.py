@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ["simulate", "ingest", "project", "captions", "lm_prior", "siglip_prior", "teacher", "align",
+STAGES = ["simulate", "ingest", "project", "captions", "siglip_prior", "lm_prior", "teacher", "align",
           "detect", "detect_predict", "finetune", "decode", "score"]
 
 
@@ -51,6 +51,18 @@ def test_second_run_is_all_cached_and_status_fresh(first_run):
     assert {s["action"] for s in json.loads(again.stdout)["stages"]} == {"cached"}
     status = json.loads(_pipeline(store, "status", "-c", "test", "--json").stdout)
     assert {s["state"] for s in status["stages"]} == {"fresh"}
+
+
+def test_stage_inputs_are_what_the_runner_hands_a_stage(first_run):
+    """`Pipeline.stage_inputs` (how bench/ runs a stage's code by hand): decode's per-sequence
+    inputs show only the val and test sequences it reads, and ingest's data roots resolve."""
+    from pipeline import api
+
+    store, _ = first_run
+    inputs = api.Pipeline("test", store=store).stage_inputs("decode")
+    assert set(inputs) == {"ingest", "project", "captions", "align", "finetune", "lm_prior"}
+    assert set(inputs["ingest"].parts) == {"5", "18", "38"}   # not the train sequences 1, 2
+    assert inputs["ingest"].roots and all(r.is_dir() for r in inputs["ingest"].roots)
 
 
 # -- keys that follow what a stage reads; data identity by content; portable artifacts ----------

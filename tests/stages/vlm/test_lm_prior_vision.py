@@ -80,3 +80,52 @@ def test_patchify_keeps_merge_groups_contiguous():
     assert top_left == {int(v) for v in img[0, 0, :4, :4].flatten()}
     with pytest.raises(ValueError, match="do not tile"):
         patchify(torch.zeros(1, 3, 10, 10), 2)
+
+
+def test_siglip_tower_prior_reads_the_image(tmp_path):
+    """`vision_tower: siglip` (decision 0218): the frozen demo SigLIP (here a tiny random one
+    saved as siglip_prior's `vision/`) fills the slot through a trained merger; the LM learns to
+    read it, and the tower itself is not trained."""
+    import torch
+    from safetensors.torch import load_file
+    from stage2_synth import captions_artifact
+    from transformers import SiglipVisionConfig, SiglipVisionModel
+
+    from artifacts.view import Artifact
+    from schemas.captions import CaptionsConfig
+    from schemas.lm_prior import LmPriorConfig
+    from schemas.vlm import VlmConfig
+    from stages import lm_prior
+    from stages.vlm.loading import load_vlm
+
+    torch.manual_seed(0)
+    tower = SiglipVisionModel(SiglipVisionConfig(image_size=32, patch_size=8, hidden_size=32,
+                                                 intermediate_size=64, num_hidden_layers=1,
+                                                 num_attention_heads=2))
+    tower.save_pretrained(str(tmp_path / "siglip" / "vision"))
+    before = {k: v.clone() for k, v in tower.state_dict().items()}
+    siglip = Artifact("siglip_prior", "s" * 64, tmp_path / "siglip", {"outputs": {}})
+    cap, _ = captions_artifact(tmp_path / "captions", 32, 4, "json")
+    ingest = Artifact("ingest", "i" * 64, tmp_path / "ingest", {"outputs": {"geometry": "demo"}})
+    cfg = LmPriorConfig(vision=True, vision_tower="siglip", steps=150, vocab_size=384, layers=2,
+                        batch_size=8, lr=5e-3, corpus_size=8, holdout=0, text_fraction=0.0,
+                        image_tokens=4, workers=1)
+    captions = CaptionsConfig()
+    with pytest.raises(ValueError, match="vision_tower=own"):
+        lm_prior.run(cfg, {"captions": cap, "ingest": ingest}, tmp_path / "no", tmp_path / "s",
+                     vlm=VlmConfig(hidden_size=64), captions=captions)
+    out = lm_prior.run(cfg, {"captions": cap, "ingest": ingest, "siglip_prior": siglip},
+                       tmp_path / "lm_prior", tmp_path / "scratch", vlm=VlmConfig(hidden_size=64),
+                       captions=captions)
+    assert out["vision"] and (tmp_path / "lm_prior" / "merger.safetensors").is_file()
+    model, tok = load_vlm(tmp_path / "lm_prior" / "model", tmp_path / "lm_prior" / "tokenizer")
+    frozen, merger = lm_prior.siglip_tower({"siglip_prior": siglip}, 64)
+    assert all(torch.equal(before[k], v) for k, v in frozen.state_dict().items())
+    merger.load_state_dict(load_file(str(tmp_path / "lm_prior" / "merger.safetensors")))
+    images, texts = lm_prior.corpus(cfg, captions, "demo", "json", 32)
+    tokens = lm_prior.siglip_tokens(frozen, images, 4)
+    assert tokens.shape == (8, 4, 32)
+    true = lm_prior.image_caption_loss(model, tok, "json", tokens, texts, encode=merger)
+    rolled = lm_prior.image_caption_loss(model, tok, "json", tokens.roll(1, 0), texts,
+                                         encode=merger)
+    assert true < 0.75 * rolled, (true, rolled)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from .base import BatchSize, Decay, Epochs, Fraction, LearningRate, Outputs, Procs, Section, \
     Seed, Steps
@@ -28,6 +28,12 @@ class DetectConfig(Section):
     # standardised radar frame itself, its range x azimuth bins (decision 0194).
     local: Literal["none", "stem", "layer1", "input"] = "input"
     window: Annotated[int, Field(ge=1, le=15)] = 7   # cells per side of the sampled patch (0194)
+    # Where the queries start: cells = the memory cells the dense read-out finds most
+    # object-like (decision 0193); peaks = the strongest local maxima of the radar frame's
+    # power, at bin precision (needs local: input; decision 0219).
+    proposals: Literal["cells", "peaks"] = "peaks"
+    dense_loss: bool = False  # with peaks: still train the cells' dense read-out (auxiliary)
+    peak_score: bool = True   # with peaks: the query content also embeds the peak's row z-score
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128
@@ -50,6 +56,14 @@ class DetectConfig(Section):
     checkpoint_every: Steps = 200        # steps; a killed run resumes from the last one
     seed: Seed = 0
     nproc: Procs = 1                     # > 1: data-parallel under torchrun (gloo on CPU)
+
+    @model_validator(mode="after")
+    def _peaks_need_the_frame(self) -> "DetectConfig":
+        if self.proposals == "peaks" and self.local != "input":
+            raise ValueError(f"detect.proposals: peaks are found in the radar frame, which the "
+                             f"head reads only with detect.local: input (it is {self.local!r}); "
+                             f"set detect.local: input or detect.proposals: cells")
+        return self
 
 
 class DetectOutputs(Outputs):

@@ -97,6 +97,12 @@ def target_tensors(rows: list[list[float]]):
     return t[:, 0].long(), t[:, 1:]
 
 
+def dense_cells(cfg: DetectConfig, head) -> int:
+    """Memory cells whose dense read-out is trained (the set loss's `n_cells`): with peak
+    proposals and `dense_loss` off the read-out places no query, so it is not trained."""
+    return sum(head.level_cells) if cfg.proposals == "cells" or cfg.dense_loss else 0
+
+
 def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) -> float:
     """Mean final-layer-and-auxiliary set loss per frame over a split (eval mode)."""
     import torch
@@ -144,6 +150,8 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     seed_everything(cfg.seed)           # after loading the encoder (its build draws numbers)
     head = build_head(cfg, encoder, tuple(train_mem.radar.frame_shape[1:]),
                       radar_axes(train_mem.radar))
+    if cfg.proposals == "peaks":
+        head.set_row_stats(train_mem.local_channel(0))
     model = trainable(cfg, encoder, head)
     for p in encoder.parameters():
         p.requires_grad_(cfg.finetune_encoder)
@@ -156,7 +164,7 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     params = [p for g in groups for p in g["params"]]
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
     criterion = SetCriterion(len(CLASSES), cfg.w_class, cfg.w_l1, cfg.eos_coef,
-                             n_cells=sum(head.level_cells), w_pos=cfg.w_pos)
+                             n_cells=dense_cells(cfg, head), w_pos=cfg.w_pos)
     steps_per_epoch, total, warmup = step_plan(len(train_mem), cfg.batch_size, cfg.epochs,
                                                cfg.warmup_frac, "detect")
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,

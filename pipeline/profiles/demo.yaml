@@ -105,6 +105,9 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4) | fine (layer1-4)
   local: input            # none | stem | layer1 | input: the finer map the box read-out samples (decisions 0193, 0194)
   window: 7               # cells per side of the patch sampled around each reference (decision 0194)
+  proposals: peaks        # cells | peaks: queries start on the frame's strongest power peaks per range row (decision 0219)
+  dense_loss: false       # with peaks: also train the cells' dense read-out
+  peak_score: true        # with peaks: the query embeds its peak's row z-score
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128

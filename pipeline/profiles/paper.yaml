@@ -49,6 +49,7 @@ detect:
                   # 128 x 54 x 64 map would be 1.7 MB a frame in the frozen cache (decision 0193),
                   # `input` and window 7 (the demo default, decision 0194) are unmeasured here
   window: 3
+  proposals: cells  # peaks are found in the radar frame (local: input), unmeasured here
 
 finetune:
   encoder: radar

@@ -150,7 +150,8 @@ def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
     return DetrHead([x.shape[2] for x in levels], [x.shape[1] for x in levels], len(CLASSES),
                     refs, SCALES["azimuth_deg"], d_model=cfg.d_model, n_queries=cfg.n_queries,
                     layers=cfg.layers, heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout,
-                    local=local, window=cfg.window)
+                    local=local, window=cfg.window, proposals=cfg.proposals,
+                    peak_score=cfg.peak_score)
 
 
 def trainable(cfg, encoder, head):
@@ -211,6 +212,19 @@ class Memory:
         if self.frozen and self._cache is None:
             self._cache = cached_memory(self.encoder, self.radar, self.features,
                                         self.batch_size, self.label, self.local)
+
+    def local_channel(self, channel: int):
+        """(N, h, w): one channel of the local map (`local: input`: the radar frame) of every
+        frame, from the cache or read afresh."""
+        import torch
+
+        h, w = self.radar.frame_shape[1:]
+        if self.local != "input":
+            raise ValueError(f"local_channel reads the radar frame, not the {self.local!r} map")
+        if self.frozen:
+            self.prepare()
+            return self._cache[-1][:, :, channel].reshape(-1, h, w)
+        return torch.stack([self.radar[i][channel] for i in range(len(self.radar))])
 
     def __call__(self, idx: list[int]) -> list:
         import torch

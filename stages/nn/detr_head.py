@@ -50,7 +50,7 @@ class DetrHead(nn.Module):
                  d_model: int = 128, n_queries: int = 24, layers: int = 3, heads: int = 4,
                  ffn: int = 256, dropout: float = 0.0,
                  local: tuple[int, tuple[int, int], Tensor] | None = None,
-                 window: int = 3) -> None:
+                 window: int = 3, proposals: str = "cells", peak_score: bool = False) -> None:
         """`cell_refs` (sum(level_cells), 2): each memory cell's centre as normalised
         (range/R, azimuth/A); `azimuth_scale_deg` = A, so that a reference's x/R, y/R are
         range/R · cos, sin(azimuth) (x and y share the range's scale R).
@@ -58,8 +58,20 @@ class DetrHead(nn.Module):
         `local` = (channels, (h, w), centres (h·w, 2)): a finer feature map, passed as the
         last level, that is not attended to but sampled (bilinearly, a `window` × `window`
         patch of its cells around each query's reference) for the box read-out: sub-cell
-        detail where the attended cells are coarse (decision 0193)."""
+        detail where the attended cells are coarse (decision 0193).
+
+        `proposals`: where the queries start. `cells` = the memory cells the dense read-out
+        finds most object-like; `peaks` = the `n_queries` strongest local maxima (3 × 3) of
+        the local map's first channel (with `local` = the radar frame: the compensated power),
+        each at its bin's centre, after standardising each range row by its train mean and
+        spread (`set_row_stats`): R⁴ compensation lifts the far noise floor, so raw power
+        ranks far noise above near objects; per row it is a CFAR's test (decision 0219)."""
         super().__init__()
+        if proposals not in ("cells", "peaks"):
+            raise ValueError(f"proposals must be 'cells' or 'peaks', not {proposals!r}")
+        if proposals == "peaks" and local is None:
+            raise ValueError("proposals='peaks' needs a local map to find the peaks in")
+        self.proposals = proposals
         if len(level_dims) != len(level_cells):
             raise ValueError(f"{len(level_dims)} level widths for {len(level_cells)} levels")
         if tuple(cell_refs.shape) != (sum(level_cells), 2):
@@ -100,6 +112,11 @@ class DetrHead(nn.Module):
                                  persistent=False)                       # (K, 2): (x, y)
             self.local_proj = nn.Sequential(nn.Linear(channels * window * window, d_model),
                                             nn.ReLU(), nn.Linear(d_model, d_model))
+            self.register_buffer("local_refs", centres.float().clone(), persistent=False)
+            if proposals == "peaks":     # saved with the head: the train statistics it used
+                self.register_buffer("row_stats", torch.stack([torch.zeros(h), torch.ones(h)]))
+        self.peak_embed = mlp(1, d_model, d_model) if proposals == "peaks" and peak_score \
+            else None
         for head in (self.dense_box, self.box_head):     # start at the reference
             nn.init.zeros_(head[-1].weight)
             nn.init.zeros_(head[-1].bias)
@@ -113,6 +130,31 @@ class DetrHead(nn.Module):
         patch = F.grid_sample(fmap, grid, align_corners=True)          # (B, C, Q, K)
         b, c, q, k = patch.shape
         return self.local_proj(patch.permute(0, 2, 1, 3).reshape(b, q, c * k))
+
+    def set_row_stats(self, power: Tensor) -> None:
+        """The per-range-row mean and standard deviation of `power` (N, h, w): the train
+        frames' first local channel, which `peak_refs` standardises by."""
+        power = power.detach().float().transpose(0, 1).reshape(power.shape[1], -1)
+        self.row_stats.copy_(torch.stack([power.mean(1), power.std(1).clamp_min(1e-6)]))
+
+    def peak_refs(self, fmap: Tensor, with_score: bool = False):
+        """(B, Q, 2) normalised (range, azimuth) of the `n_queries` strongest 3 × 3 local
+        maxima of `fmap`'s first channel, each range row standardised by `row_stats`,
+        strongest first (a map with fewer maxima offers its strongest other bins after
+        them)."""
+        mean, std = self.row_stats[0][:, None], self.row_stats[1][:, None]
+        power = (fmap[:, :1].detach() - mean) / std
+        is_peak = power == F.max_pool2d(power, 3, stride=1, padding=1)
+        # maxima first, by power; then every other bin, by power (finite: below any maximum)
+        lowest = power.amin(dim=(2, 3), keepdim=True)
+        span = power.amax(dim=(2, 3), keepdim=True) - lowest + 1.0
+        rank = torch.where(is_peak, power - lowest + span, power - lowest).flatten(1)
+        pick = rank.topk(min(self.n_queries, rank.shape[1]), dim=1).indices
+        if pick.shape[1] < self.n_queries:                   # a map with fewer bins: repeat
+            pick = pick.repeat(1, -(-self.n_queries // pick.shape[1]))[:, :self.n_queries]
+        if with_score:           # and the standardised power of each: (B, Q)
+            return self.local_refs[pick], power.flatten(1).gather(1, pick)
+        return self.local_refs[pick]
 
     def memory(self, levels: list[Tensor]) -> Tensor:
         cells = [x.shape[1] for x in levels]
@@ -142,13 +184,20 @@ class DetrHead(nn.Module):
         b, n, d = mem.shape
         dense_logits = self.dense_class(mem)
         dense_boxes = self.compose(self.cell_refs.expand(b, -1, -1), self.dense_box(mem))
-        # the most object-like cells; a memory smaller than n_queries offers each cell repeatedly
-        repeats = -(-self.n_queries // n)
-        objectness = (-dense_logits.detach().log_softmax(-1)[..., -1].exp()).repeat(1, repeats)
-        pick = objectness.topk(self.n_queries, dim=1).indices % n                # (B, Q)
-        ref = dense_boxes.detach()[..., :2].gather(1, pick.unsqueeze(-1).expand(-1, -1, 2))
-        content = self.query_proj(mem.gather(1, pick.unsqueeze(-1).expand(-1, -1, d))) \
-            + self.queries
+        if self.proposals == "peaks":
+            ref, z = self.peak_refs(fmap, with_score=True)
+            content = self.query_proj(self.sample_local(fmap, ref)) + self.queries
+            if self.peak_embed is not None:
+                content = content + self.peak_embed(z.unsqueeze(-1))
+        else:
+            # the most object-like cells; a memory smaller than n_queries offers each cell
+            # repeatedly
+            repeats = -(-self.n_queries // n)
+            objectness = (-dense_logits.detach().log_softmax(-1)[..., -1].exp()).repeat(1, repeats)
+            pick = objectness.topk(self.n_queries, dim=1).indices % n                # (B, Q)
+            ref = dense_boxes.detach()[..., :2].gather(1, pick.unsqueeze(-1).expand(-1, -1, 2))
+            content = self.query_proj(mem.gather(1, pick.unsqueeze(-1).expand(-1, -1, d))) \
+                + self.queries
         outs = []
         for layer in self.layers:
             content = layer(content + self.ref_embed(ref), mem)

@@ -125,3 +125,72 @@ def test_the_input_frame_can_be_the_local_map():
     out = head(levels)["layers"][-1]
     assert out[1].shape == (2, 4, 8)
 
+
+
+def test_peak_proposals_start_the_queries_on_the_strongest_local_maxima():
+    """`proposals: peaks` (decision 0219): queries start at the frame's strongest 3 x 3 local
+    power maxima, strongest first, at their bins' centres; a bin beside a stronger one is no
+    peak however strong."""
+    bins = cell_refs([(64, 27)], DEMO_AXES, (64, 27))
+    torch.manual_seed(0)
+    head = DetrHead([16], [32], 2, cell_refs([(8, 4)], DEMO_AXES, (64, 27)),
+                    SCALES["azimuth_deg"], d_model=16, n_queries=3, layers=1, heads=2, ffn=32,
+                    local=(5, (64, 27), bins), window=3, proposals="peaks")
+    frame = torch.randn(1, 5, 64, 27) * 0.01
+    frame[0, 0, 10, 5], frame[0, 0, 40, 20], frame[0, 0, 41, 20] = 5.0, 3.0, 4.0
+    frame[0, 0, 60, 2] = 3.5
+    frame[0, 1:, 30, 13] = 50.0                       # other channels do not make peaks
+    refs = head.peak_refs(frame)
+    assert torch.equal(refs[0], bins[[10 * 27 + 5, 41 * 27 + 20, 60 * 27 + 2]])
+    with torch.no_grad():
+        boxes = head([torch.randn(1, 32, 16), frame.flatten(2).transpose(1, 2)])["layers"][0][1]
+    assert torch.allclose(boxes[0, :, :2], refs[0])   # a fresh read-out sits on its peak
+    with pytest.raises(ValueError, match="local map"):
+        DetrHead([16], [32], 2, cell_refs([(8, 4)], DEMO_AXES, (64, 27)),
+                 SCALES["azimuth_deg"], proposals="peaks")
+
+
+def test_peaks_are_ranked_against_their_range_rows_noise():
+    """R^4 compensation makes far rows loud: a far noise spike below its row's spread loses to
+    a near object well above its quiet row's, once the train row statistics are set."""
+    bins = cell_refs([(64, 27)], DEMO_AXES, (64, 27))
+    head = DetrHead([16], [32], 2, cell_refs([(8, 4)], DEMO_AXES, (64, 27)),
+                    SCALES["azimuth_deg"], d_model=16, n_queries=1, layers=1, heads=2, ffn=32,
+                    local=(5, (64, 27), bins), window=3, proposals="peaks")
+    g = torch.Generator().manual_seed(0)
+    spread = torch.linspace(0.1, 3.0, 64)[:, None]              # far rows noisier
+    train = torch.randn(200, 64, 27, generator=g) * spread + torch.linspace(0, 5, 64)[:, None]
+    frame = torch.zeros(1, 5, 64, 27)
+    frame[0, 0] = torch.linspace(0, 5, 64)[:, None]             # each row at its mean
+    frame[0, 0, 5, 10] += 1.0                                   # near: 10 of its row's sd
+    frame[0, 0, 60, 3] += 3.0                                   # far: about 1 sd
+    assert torch.equal(head.peak_refs(frame)[0, 0], bins[60 * 27 + 3])   # raw power: the far one
+    head.set_row_stats(train)
+    assert torch.equal(head.peak_refs(frame)[0, 0], bins[5 * 27 + 10])
+    assert "row_stats" in head.state_dict()                     # saved with the head
+
+
+def test_peak_queries_can_carry_their_score_and_skip_the_dense_loss():
+    from schemas.detect import DetectConfig
+    from stages.detect import dense_cells
+
+    bins = cell_refs([(64, 27)], DEMO_AXES, (64, 27))
+    kw = dict(d_model=16, n_queries=2, layers=1, heads=2, ffn=32, local=(5, (64, 27), bins),
+              window=3, proposals="peaks")
+    refs = cell_refs([(8, 4)], DEMO_AXES, (64, 27))
+    frame = torch.zeros(1, 5, 64, 27)
+    frame[0, 0, 5, 5], frame[0, 0, 30, 20] = 2.0, 1.0
+    _, z = DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], **kw).peak_refs(
+        frame, with_score=True)
+    assert z[0].tolist() == [2.0, 1.0]
+    torch.manual_seed(0)
+    plain = DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], **kw)
+    torch.manual_seed(0)
+    scored = DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], peak_score=True, **kw)
+    scored.load_state_dict(plain.state_dict(), strict=False)
+    memory = [torch.randn(1, 32, 16), frame.flatten(2).transpose(1, 2)]
+    with torch.no_grad():          # the score's embedding changes the query content
+        assert not torch.allclose(plain(memory)["layers"][0][0], scored(memory)["layers"][0][0])
+    assert dense_cells(DetectConfig(proposals="peaks", dense_loss=False), plain) == 0
+    assert dense_cells(DetectConfig(proposals="peaks", dense_loss=True), plain) == 32
+    assert dense_cells(DetectConfig(proposals="cells", dense_loss=False), plain) == 32  # needed

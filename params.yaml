@@ -122,10 +122,11 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   weight_decay: 0.0001
   warmup_frac: 0.05
   grad_clip: 1.0
-  w_class: 1.0
+  w_class: 2.0            # decision 0219
   w_l1: 5.0
   w_pos: 1.0              # weight of range, azimuth, x, y within the L1 term
   eos_coef: 0.1
+  class_balance: 0.0       # > 0: class cross-entropy weight (most frequent class / count)^this (0219)
   eval_every: 2           # epochs between val losses; the best epoch's weights are kept
   checkpoint_every: 200
   seed: 0

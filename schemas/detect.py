@@ -48,10 +48,12 @@ class DetectConfig(Section):
     weight_decay: Decay = 1e-4
     warmup_frac: Fraction = 0.05
     grad_clip: Weight = 1.0
-    w_class: Weight = 1.0                # class term of the matching cost and the loss
+    w_class: Weight = 2.0                # class term of the matching cost and the loss (0219)
     w_l1: Weight = 5.0                   # L1 term (normalised box numbers)
     w_pos: Weight = 1.0                  # within it, the weight of range, azimuth, x, y
     eos_coef: float = Field(0.1, gt=0, le=1)  # weight of the "no object" class in the loss
+    # > 0: weight each class's cross-entropy by (most frequent class / its count)^this
+    class_balance: float = Field(0.0, ge=0, le=2)
     eval_every: Epochs = 2               # epochs between val losses; the best epoch is kept
     checkpoint_every: Steps = 200        # steps; a killed run resumes from the last one
     seed: Seed = 0

@@ -97,6 +97,20 @@ def target_tensors(rows: list[list[float]]):
     return t[:, 0].long(), t[:, 1:]
 
 
+def class_weights(train_targets: list, power: float):
+    """(n_classes,) cross-entropy weights (most frequent train class / class count)^`power`,
+    capped at 10 (a class with no train object gets the cap); None when `power` is 0."""
+    import torch
+
+    if not power:
+        return None
+    counts = torch.zeros(len(CLASSES))
+    for frame in train_targets:
+        for row in frame:
+            counts[int(row[0])] += 1
+    return (counts.max() / counts.clamp_min(1e-9)).pow(power).clamp(max=10.0)
+
+
 def dense_cells(cfg: DetectConfig, head) -> int:
     """Memory cells whose dense read-out is trained (the set loss's `n_cells`): with peak
     proposals and `dense_loss` off the read-out places no query, so it is not trained."""
@@ -164,7 +178,9 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     params = [p for g in groups for p in g["params"]]
     opt = torch.optim.AdamW(groups, weight_decay=cfg.weight_decay)
     criterion = SetCriterion(len(CLASSES), cfg.w_class, cfg.w_l1, cfg.eos_coef,
-                             n_cells=dense_cells(cfg, head), w_pos=cfg.w_pos)
+                             n_cells=dense_cells(cfg, head), w_pos=cfg.w_pos,
+                             class_weights=class_weights(job["targets"]["train"],
+                                                         cfg.class_balance))
     steps_per_epoch, total, warmup = step_plan(len(train_mem), cfg.batch_size, cfg.epochs,
                                                cfg.warmup_frac, "detect")
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,

@@ -259,11 +259,17 @@ class SetCriterion(nn.Module):
     ranks are the gradients of the one-process loss on the whole global batch."""
 
     def __init__(self, n_classes: int, w_class: float = 1.0, w_l1: float = 5.0,
-                 eos_coef: float = 0.1, n_cells: int = 0, w_pos: float = 1.0) -> None:
+                 eos_coef: float = 0.1, n_cells: int = 0, w_pos: float = 1.0,
+                 class_weights: Tensor | None = None) -> None:
+        """`class_weights` (n_classes,): the cross-entropy weight of each object class (1 if
+        None); the denominators still count a matched slot as 1 (a fixed scale, so the
+        loss stays a function of the batch's targets only)."""
         super().__init__()
         self.n_classes, self.w_class, self.w_l1 = n_classes, w_class, w_l1
         self.n_cells = n_cells
         weight = torch.ones(n_classes + 1)
+        if class_weights is not None:
+            weight[:-1] = class_weights.float()
         weight[-1] = eos_coef
         self.register_buffer("class_weight", weight)
         # the L1 weight of each box number: `w_pos` on range, azimuth, x, y (in the matching

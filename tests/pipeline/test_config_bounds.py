@@ -42,6 +42,7 @@ LEGIT: dict[str, set[int]] = {
     "score.qualitative_per_weather": {0},  # 0: no qualitative figure rows
     "ingest.dz_m": {0, -1},
     "detect.dropout": {0},                # 0: no dropout
+    "detect.class_balance": {0},          # 0: every class weighted 1
     "detect_predict.score_threshold": {0},  # 0: every detection makes the caption
     "detect_predict.min_box_score": {0},  # 0: every query goes to boxes.jsonl               # radar height above LiDAR in m: DPFT uses 0; below is < 0
 }

@@ -194,3 +194,17 @@ def test_peak_queries_can_carry_their_score_and_skip_the_dense_loss():
     assert dense_cells(DetectConfig(proposals="peaks", dense_loss=False), plain) == 0
     assert dense_cells(DetectConfig(proposals="peaks", dense_loss=True), plain) == 32
     assert dense_cells(DetectConfig(proposals="cells", dense_loss=False), plain) == 32  # needed
+
+
+def test_class_balance_weights_rare_classes_up_to_a_cap():
+    from stages.detect import class_weights
+    from stages.detection.head import CLASSES
+
+    train = [[[0, 0.1], [0, 0.2], [0, 0.3], [0, 0.4], [1, 0.5]], [[5, 0.1]]]  # 4 sedans
+    assert class_weights(train, 0.0) is None
+    w = class_weights(train, 0.5)
+    assert w.shape == (len(CLASSES),)
+    assert w[0] == 1.0 and w[1] == pytest.approx(2.0) and w[5] == pytest.approx(2.0)
+    assert w[2] == 10.0                                # no train motorcycle: the cap
+    crit = SetCriterion(len(CLASSES), class_weights=w, eos_coef=0.1)
+    assert crit.class_weight[1] == pytest.approx(2.0) and crit.class_weight[-1] == 0.1

@@ -16,7 +16,9 @@ pooling, the pooled radar tokens, or layer2+3+4 (`fine`: layer1+2+3+4) cells —
    as the decoder (Deformable DETR's two-stage encoder loss).
 2. *Queries.* The `n_queries` cells most likely to hold an object become the queries: their
    proposed (range, azimuth) is the query's reference point, their feature its content (plus a
-   learned embedding per rank).
+   learned embedding per rank). With `proposals="peaks"` (decision 0219) the queries start
+   instead on the strongest local maxima of the radar frame's power, each range row
+   standardised by its train statistics, and the dense read-out is optional.
 3. *Refinement.* Each transformer decoder layer (self-attention among queries, cross-attention
    to the memory; the reference's embedding added to the query) predicts offsets from the
    current reference; the refined (range, azimuth), detached, is the next layer's reference

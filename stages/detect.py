@@ -32,7 +32,7 @@ from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
                                    build_head, check_objects, encode_target, load_encoder,
                                    one_thread, radar_axes, radar_frame_ids, radar_set, radar_stats,
-                                   target_objects, trainable)
+                                   target_objects, trainable, trains_dense)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -114,7 +114,7 @@ def class_weights(train_targets: list, power: float):
 def dense_cells(cfg: DetectConfig, head) -> int:
     """Memory cells whose dense read-out is trained (the set loss's `n_cells`): with peak
     proposals and `dense_loss` off the read-out places no query, so it is not trained."""
-    return sum(head.level_cells) if cfg.proposals == "cells" or cfg.dense_loss else 0
+    return sum(head.level_cells) if trains_dense(cfg) else 0
 
 
 def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) -> float:

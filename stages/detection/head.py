@@ -122,6 +122,13 @@ def load_encoder(align_dir: Path):
     return encoder
 
 
+def trains_dense(cfg) -> bool:
+    """Whether the cells' dense read-out is computed and trained (`cfg`: a DetectConfig):
+    always with `cells` proposals (it places the queries), with peaks only under
+    `dense_loss`."""
+    return cfg.proposals == "cells" or cfg.dense_loss
+
+
 def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
     """A fresh `DetrHead` for `cfg` (a DetectConfig) over `encoder`'s memory at `input_shape`,
     whose bins have coordinates `axes` = (range_m, azimuth_deg) (`radar_axes`)."""
@@ -151,7 +158,7 @@ def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
                     refs, SCALES["azimuth_deg"], d_model=cfg.d_model, n_queries=cfg.n_queries,
                     layers=cfg.layers, heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout,
                     local=local, window=cfg.window, proposals=cfg.proposals,
-                    peak_score=cfg.peak_score)
+                    peak_score=cfg.peak_score, dense=trains_dense(cfg))
 
 
 def trainable(cfg, encoder, head):

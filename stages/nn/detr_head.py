@@ -52,7 +52,8 @@ class DetrHead(nn.Module):
                  d_model: int = 128, n_queries: int = 24, layers: int = 3, heads: int = 4,
                  ffn: int = 256, dropout: float = 0.0,
                  local: tuple[int, tuple[int, int], Tensor] | None = None,
-                 window: int = 3, proposals: str = "cells", peak_score: bool = False) -> None:
+                 window: int = 3, proposals: str = "cells", peak_score: bool = False,
+                 dense: bool = True) -> None:
         """`cell_refs` (sum(level_cells), 2): each memory cell's centre as normalised
         (range/R, azimuth/A); `azimuth_scale_deg` = A, so that a reference's x/R, y/R are
         range/R · cos, sin(azimuth) (x and y share the range's scale R).
@@ -67,13 +68,17 @@ class DetrHead(nn.Module):
         the local map's first channel (with `local` = the radar frame: the compensated power),
         each at its bin's centre, after standardising each range row by its train mean and
         spread (`set_row_stats`): R⁴ compensation lifts the far noise floor, so raw power
-        ranks far noise above near objects; per row it is a CFAR's test (decision 0219)."""
+        ranks far noise above near objects; per row it is a CFAR's test (decision 0219).
+
+        `dense`: with peak proposals, whether the cells' dense read-out is computed (and
+        returned for the set loss); `cells` proposals always need it."""
         super().__init__()
         if proposals not in ("cells", "peaks"):
             raise ValueError(f"proposals must be 'cells' or 'peaks', not {proposals!r}")
         if proposals == "peaks" and local is None:
             raise ValueError("proposals='peaks' needs a local map to find the peaks in")
         self.proposals = proposals
+        self.dense = dense or proposals == "cells"
         if len(level_dims) != len(level_cells):
             raise ValueError(f"{len(level_dims)} level widths for {len(level_cells)} levels")
         if tuple(cell_refs.shape) != (sum(level_cells), 2):
@@ -176,7 +181,8 @@ class DetrHead(nn.Module):
 
     def forward(self, levels: list[Tensor]) -> dict:
         """{"layers": [(logits (B, Q, K+1), boxes (B, Q, 8)) after each decoder layer, the
-        last last], "dense": (logits (B, N, K+1), boxes (B, N, 8)) of the N memory cells}."""
+        last last], "dense": (logits (B, N, K+1), boxes (B, N, 8)) of the N memory cells,
+        when `self.dense`}."""
         fmap = None
         if self.local is not None:
             (c, (h, w)), local = self.local, levels[-1]
@@ -184,8 +190,9 @@ class DetrHead(nn.Module):
             levels = levels[:-1]
         mem = self.memory(levels)
         b, n, d = mem.shape
-        dense_logits = self.dense_class(mem)
-        dense_boxes = self.compose(self.cell_refs.expand(b, -1, -1), self.dense_box(mem))
+        if self.dense:
+            dense_logits = self.dense_class(mem)
+            dense_boxes = self.compose(self.cell_refs.expand(b, -1, -1), self.dense_box(mem))
         if self.proposals == "peaks":
             ref, z = self.peak_refs(fmap, with_score=True)
             content = self.query_proj(self.sample_local(fmap, ref)) + self.queries
@@ -209,7 +216,7 @@ class DetrHead(nn.Module):
             boxes = self.compose(ref, self.box_head(h))
             outs.append((self.class_head(h), boxes))
             ref = boxes[..., :2].detach()
-        return {"layers": outs, "dense": (dense_logits, dense_boxes)}
+        return {"layers": outs, **({"dense": (dense_logits, dense_boxes)} if self.dense else {})}
 
 
 def match(logits: Tensor, boxes: Tensor, targets: list[tuple[Tensor, Tensor]],

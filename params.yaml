@@ -108,6 +108,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   proposals: peaks        # cells | peaks: queries start on the frame's strongest power peaks per range row (decision 0219)
   dense_loss: false       # with peaks: also train the cells' dense read-out
   peak_score: true        # with peaks: the query embeds its peak's row z-score
+  peak_floor: train       # train | frame | both: a row's level: the train mean, the frame's row median, or both (0220)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128

@@ -27,7 +27,8 @@ ones (a missed or spurious object paired with another of its class), with the sh
 MAE of each, the share of the total error the gross ones carry, and
 `val_gt_detected` (the share of GT caption objects that some detection above the threshold
 places within the near gate, in the caption or beyond its top-k) and `val_duplicates` (the
-share of caption objects with a same-class caption object within 3 m). `val_sweep` gives
+share of caption objects with a same-class caption object within 3 m), and `val_per_weather`
+the F1, MAEs and near share of each val weather (one sequence for most: read with care). `val_sweep` gives
 F1 / MAEs / near share at every confidence threshold of detect_predict's grid, from the same
 boxes.
 """
@@ -213,7 +214,18 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
                     "ap": evaluate([f["objects"] for f in frames], sup,
                                    [f["weather"] for f in frames],
                                    [f["seq"] for f in frames])["overall"]["mean@0.3"]})
+    per_weather = {}
+    for w in sorted({f["weather"] for f in frames}):
+        sel = [i for i, f in enumerate(frames) if f["weather"] == w]
+        m = caption_scores([frames[i] for i in sel], [dets[i] for i in sel], threshold,
+                           captions, [gt[i] for i in sel])
+        b = breakdown([gt[i] for i in sel], [pred[i] for i in sel], near_m, near_deg)
+        per_weather[w] = {"sequences": len({frames[i]["seq"] for i in sel}),
+                          "f1": round(m["f1"] or 0, 4), "range_mae": b["range_mae"],
+                          "azimuth_mae": b["azimuth_mae"], "near_share": b["near_share"],
+                          "pairs": b["n"]}
     return {"val_pairs": out, "near_gate": [near_m, near_deg], "val_nms": nms,
+            "val_per_weather": per_weather,
             "val_gt_detected": round(sum(found) / max(1, len(found)), 3),
             "val_duplicates": round(sum(dup) / max(1, len(dup)), 3), "val_sweep": sweep}
 

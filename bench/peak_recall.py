@@ -4,9 +4,16 @@
 1. Peak recall: the share of the val GT caption objects with one of a frame's N strongest 3 x 3
    local maxima of the power channel within the near gate (4 m, 8 deg), with the raw power and
    with each range row standardised by the train frames' row mean and sd (what
-   `detect.proposals: peaks` ranks by), against N random positions; and each class's median
-   row z-score at its object's bins.
-2. With `--boxes`: per class, the share of val caption objects that the store's detect_predict
+   `detect.proposals: peaks` ranks by), and from each frame's own row median
+   (`detect.peak_floor: frame`, decision 0220), against N random positions; and each class's
+   median row z-score at its object's bins.
+2. One score scale for every weather: over all val 3 x 3 maxima, the ROC AUC of the z-score
+   for "an object is within the gate" (pooled, and within each weather), and per weather the
+   share of maxima above z = 3 that are near no object, for each floor.
+3. What each weather leaves visible: per weather, over the train and the val frames (never
+   test), the share of caption objects whose bins reach z > 3 (train floor), and that share
+   among objects beyond 40 m, with the number of sequences.
+4. With `--boxes`: per class, the share of val caption objects that the store's detect_predict
    boxes find (a same-class detection at or above its threshold within the gate), find with
    another class, hold only below the threshold, or have no query near.
 
@@ -30,6 +37,17 @@ def _near(o, r, a):
     import numpy as np
 
     return bool(np.any((np.abs(r - o.range_m) <= GATE_M) & (np.abs(a - o.azimuth_deg) <= GATE_DEG)))
+
+
+def _auc(score, label) -> float:
+    """ROC AUC of `score` for the boolean `label` (rank statistic; nan without both kinds)."""
+    import numpy as np
+    from scipy.stats import rankdata
+
+    n1, n0 = int(label.sum()), int((~label).sum())
+    if not n1 or not n0:
+        return float("nan")
+    return float((rankdata(score)[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
 
 
 def main() -> None:
@@ -65,14 +83,28 @@ def main() -> None:
         radar = radar_set(project.path, [f["frame_id"] for f in frames[split]], stats)
         return torch.stack([radar[i][0] for i in range(len(radar))]), radar_axes(radar)
 
+    def from_frame_floor(p):
+        return p - p.median(dim=-1, keepdim=True).values
+
     train, _ = power("train")
     val, (rax, aax) = power("val")
     mean, sd = train.mean(dim=(0, 2))[:, None], train.std(dim=(0, 2))[:, None]
+    f_train = from_frame_floor(train)
+    f_mean, f_sd = f_train.mean(dim=(0, 2))[:, None], f_train.std(dim=(0, 2))[:, None]
+    def frame_offset(p):   # the frame's median residual from the train row means, one number
+        return p - mean - (p - mean).flatten(1).median(dim=1).values[:, None, None]
+
+    o_train = frame_offset(train)
+    o_sd = o_train.std(dim=(0, 2))[:, None]
+    scored = {"train floor": (val - mean) / sd,
+              "frame floor": (from_frame_floor(val) - f_mean) / f_sd,
+              "frame offset": frame_offset(val) / o_sd}
     gt = _gt_objects(frames["val"], CaptionsConfig())
     n_obj = sum(len(g) for g in gt)
     print(f"val: {len(gt)} frames, {n_obj} caption objects")
     rows = {}
-    for name, p in (("raw power", val), ("row-standardised power", (val - mean) / sd)):
+    for name, p in (("raw power", val), ("row-standardised (train)", scored["train floor"]),
+                    ("row-standardised (frame)", scored["frame floor"])):
         q = p.unsqueeze(1)
         peak = (q == F.max_pool2d(q, 3, 1, 1)).squeeze(1)
         ranked = torch.where(peak, p, torch.full_like(p, -1e9)).flatten(1)
@@ -88,7 +120,49 @@ def main() -> None:
             for g in gt for o in g) / max(1, n_obj)
     for name, by_n in rows.items():
         print(f"{name:24s} " + "  ".join(f"top-{n} {v:.3f}" for n, v in by_n.items()))
-    z = (val - mean) / sd
+    weather = [f["weather"] for f in frames["val"]]
+    for name, z in scored.items():
+        q = z.unsqueeze(1)
+        peak = (q == F.max_pool2d(q, 3, 1, 1)).squeeze(1).numpy()
+        zs, hit, wx = [], [], []
+        for i, g in enumerate(gt):
+            ri, ai = np.nonzero(peak[i])
+            r, a = rax[ri], aax[ai]
+            near = np.zeros(len(ri), bool)
+            for o in g:
+                near |= (np.abs(r - o.range_m) <= GATE_M) & (np.abs(a - o.azimuth_deg) <= GATE_DEG)
+            zs.append(z[i].numpy()[ri, ai])
+            hit.append(near)
+            wx += [weather[i]] * len(ri)
+        zs, hit, wx = np.concatenate(zs), np.concatenate(hit), np.array(wx)
+        line = [f"pooled AUC {_auc(zs, hit):.3f}"]
+        for w in sorted(set(weather)):
+            m = wx == w
+            above = m & (zs > 3)
+            line.append(f"{w} AUC {_auc(zs[m], hit[m]):.3f} noise share z>3 "
+                        f"{(~hit[above]).mean() if above.any() else float('nan'):.2f}")
+        print(f"{name:12s} " + "  ".join(line))
+    gt_train = _gt_objects(frames["train"], CaptionsConfig())
+    z_train = (train - mean) / sd
+    visible = collections.defaultdict(lambda: collections.defaultdict(list))
+    for split, fr, g_all, zz in (("train", frames["train"], gt_train, z_train),
+                                 ("val", frames["val"], gt, scored["train floor"])):
+        for i, (f, g) in enumerate(zip(fr, g_all)):
+            for o in g:
+                ri = int(np.abs(rax - o.range_m).argmin())
+                ai = int(np.abs(aax - o.azimuth_deg).argmin())
+                zmax = float(zz[i, max(ri - 1, 0):ri + 2, max(ai - 1, 0):ai + 2].max())
+                visible[(f["weather"], split)]["all"].append(zmax > 3)
+                if o.range_m > 40:
+                    visible[(f["weather"], split)]["far"].append(zmax > 3)
+                visible[(f["weather"], split)]["seqs"].append(f["seq"])
+    print("objects at z > 3 (train floor), by weather and split:")
+    for (w, split), v in sorted(visible.items()):
+        far = v["far"]
+        print(f"  {w:10s} {split:5s} {len(set(v['seqs'])):3d} seqs  n {len(v['all']):5d}  "
+              f"visible {np.mean(v['all']):.2f}  beyond 40 m: n {len(far):4d} visible "
+              f"{np.mean(far) if far else float('nan'):.2f}")
+    z = scored["train floor"]
     by_class = collections.defaultdict(list)
     for i, g in enumerate(gt):
         for o in g:

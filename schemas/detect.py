@@ -34,6 +34,10 @@ class DetectConfig(Section):
     proposals: Literal["cells", "peaks"] = "peaks"
     dense_loss: bool = False  # with peaks: still train the cells' dense read-out (auxiliary)
     peak_score: bool = True   # with peaks: the query content also embeds the peak's row z-score
+    # with peaks: each range row's level is the train rows' mean (train) or the frame's own row
+    # median (frame: a weather's raised noise floor does not raise every peak); both: ranked
+    # from the train mean, the query embeds both z-scores (decision 0220)
+    peak_floor: Literal["train", "frame", "both"] = "train"
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128

@@ -158,7 +158,8 @@ def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
                     refs, SCALES["azimuth_deg"], d_model=cfg.d_model, n_queries=cfg.n_queries,
                     layers=cfg.layers, heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout,
                     local=local, window=cfg.window, proposals=cfg.proposals,
-                    peak_score=cfg.peak_score, dense=trains_dense(cfg))
+                    peak_score=cfg.peak_score, dense=trains_dense(cfg),
+                    peak_floor=cfg.peak_floor)
 
 
 def trainable(cfg, encoder, head):

@@ -41,6 +41,12 @@ from torch import Tensor, nn
 BOX_DIMS = 8  # range, azimuth, x, y, l, w, sin, cos (normalised)
 
 
+def _less_row_median(power: Tensor) -> Tensor:
+    """(..., h, w) power less each row's median over w: the frame's own noise floor per range
+    row (an ordered-statistic CFAR's level; the median ignores the few object bins)."""
+    return power - power.median(dim=-1, keepdim=True).values
+
+
 def mlp(d_in: int, d: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d), nn.ReLU(), nn.Linear(d, d), nn.ReLU(),
                          nn.Linear(d, d_out))
@@ -53,7 +59,7 @@ class DetrHead(nn.Module):
                  ffn: int = 256, dropout: float = 0.0,
                  local: tuple[int, tuple[int, int], Tensor] | None = None,
                  window: int = 3, proposals: str = "cells", peak_score: bool = False,
-                 dense: bool = True) -> None:
+                 dense: bool = True, peak_floor: str = "train") -> None:
         """`cell_refs` (sum(level_cells), 2): each memory cell's centre as normalised
         (range/R, azimuth/A); `azimuth_scale_deg` = A, so that a reference's x/R, y/R are
         range/R · cos, sin(azimuth) (x and y share the range's scale R).
@@ -69,6 +75,11 @@ class DetrHead(nn.Module):
         each at its bin's centre, after standardising each range row by its train mean and
         spread (`set_row_stats`): R⁴ compensation lifts the far noise floor, so raw power
         ranks far noise above near objects; per row it is a CFAR's test (decision 0219).
+        `peak_floor`: the level each row is measured from. `train` = the train frames' row
+        mean; `frame` = the frame's own row median (an ordered-statistic CFAR), so a weather
+        that lifts the whole noise floor (snow: 2.5x) does not lift every peak's score;
+        `both` = ranked from the train mean, the query embedding both z-scores (`peak_score`;
+        decision 0220).
 
         `dense`: with peak proposals, whether the cells' dense read-out is computed (and
         returned for the set loss); `cells` proposals always need it."""
@@ -77,6 +88,9 @@ class DetrHead(nn.Module):
             raise ValueError(f"proposals must be 'cells' or 'peaks', not {proposals!r}")
         if proposals == "peaks" and local is None:
             raise ValueError("proposals='peaks' needs a local map to find the peaks in")
+        if peak_floor not in ("train", "frame", "both"):
+            raise ValueError(f"peak_floor must be 'train', 'frame' or 'both', not {peak_floor!r}")
+        self.peak_floor = peak_floor
         self.proposals = proposals
         self.dense = dense or proposals == "cells"
         if len(level_dims) != len(level_cells):
@@ -122,8 +136,11 @@ class DetrHead(nn.Module):
             self.register_buffer("local_refs", centres.float().clone(), persistent=False)
             if proposals == "peaks":     # saved with the head: the train statistics it used
                 self.register_buffer("row_stats", torch.stack([torch.zeros(h), torch.ones(h)]))
-        self.peak_embed = mlp(1, d_model, d_model) if proposals == "peaks" and peak_score \
-            else None
+                if peak_floor == "both":     # and those of the frame-floor residual
+                    self.register_buffer("frame_row_stats",
+                                         torch.stack([torch.zeros(h), torch.ones(h)]))
+        self.peak_embed = mlp(2 if peak_floor == "both" else 1, d_model, d_model) \
+            if proposals == "peaks" and peak_score else None
         for head in (self.dense_box, self.box_head):     # start at the reference
             nn.init.zeros_(head[-1].weight)
             nn.init.zeros_(head[-1].bias)
@@ -140,17 +157,33 @@ class DetrHead(nn.Module):
 
     def set_row_stats(self, power: Tensor) -> None:
         """The per-range-row mean and standard deviation of `power` (N, h, w): the train
-        frames' first local channel, which `peak_refs` standardises by."""
-        power = power.detach().float().transpose(0, 1).reshape(power.shape[1], -1)
-        self.row_stats.copy_(torch.stack([power.mean(1), power.std(1).clamp_min(1e-6)]))
+        frames' first local channel (less each frame's row median for the frame floor),
+        which `peak_refs` standardises by."""
+        def stats(p: Tensor) -> Tensor:
+            p = p.transpose(0, 1).reshape(p.shape[1], -1)
+            return torch.stack([p.mean(1), p.std(1).clamp_min(1e-6)])
+
+        power = power.detach().float()
+        if self.peak_floor == "both":
+            self.frame_row_stats.copy_(stats(_less_row_median(power)))
+        self.row_stats.copy_(stats(_less_row_median(power) if self.peak_floor == "frame"
+                                   else power))
+
+    def _standardised(self, power: Tensor) -> Tensor:
+        """(B, 1, h, w) power -> its row z-scores, from the train mean or the frame's row
+        median (`peak_floor`)."""
+        mean, std = self.row_stats[0][:, None], self.row_stats[1][:, None]
+        if self.peak_floor == "frame":
+            power = _less_row_median(power)
+        return (power - mean) / std
 
     def peak_refs(self, fmap: Tensor, with_score: bool = False):
         """(B, Q, 2) normalised (range, azimuth) of the `n_queries` strongest 3 × 3 local
-        maxima of `fmap`'s first channel, each range row standardised by `row_stats`,
+        maxima of `fmap`'s first channel, each range row standardised by `row_stats`
+        (from the frame's row median with `peak_floor="frame"`),
         strongest first (a map with fewer maxima offers its strongest other bins after
         them)."""
-        mean, std = self.row_stats[0][:, None], self.row_stats[1][:, None]
-        power = (fmap[:, :1].detach() - mean) / std
+        power = self._standardised(fmap[:, :1].detach())
         is_peak = power == F.max_pool2d(power, 3, stride=1, padding=1)
         # maxima first, by power; then every other bin, by power (finite: below any maximum)
         lowest = power.amin(dim=(2, 3), keepdim=True)
@@ -159,9 +192,14 @@ class DetrHead(nn.Module):
         pick = rank.topk(min(self.n_queries, rank.shape[1]), dim=1).indices
         if pick.shape[1] < self.n_queries:                   # a map with fewer bins: repeat
             pick = pick.repeat(1, -(-self.n_queries // pick.shape[1]))[:, :self.n_queries]
-        if with_score:           # and the standardised power of each: (B, Q)
-            return self.local_refs[pick], power.flatten(1).gather(1, pick)
-        return self.local_refs[pick]
+        if not with_score:
+            return self.local_refs[pick]
+        z = power.flatten(1).gather(1, pick)     # and the standardised power of each: (B, Q)
+        if self.peak_floor == "both":            # (B, Q, 2): from the train and frame floors
+            mean, std = self.frame_row_stats[0][:, None], self.frame_row_stats[1][:, None]
+            zf = (_less_row_median(fmap[:, :1].detach()) - mean) / std
+            return self.local_refs[pick], torch.stack([z, zf.flatten(1).gather(1, pick)], -1)
+        return self.local_refs[pick], z.unsqueeze(-1)
 
     def memory(self, levels: list[Tensor]) -> Tensor:
         cells = [x.shape[1] for x in levels]
@@ -197,7 +235,7 @@ class DetrHead(nn.Module):
             ref, z = self.peak_refs(fmap, with_score=True)
             content = self.query_proj(self.sample_local(fmap, ref)) + self.queries
             if self.peak_embed is not None:
-                content = content + self.peak_embed(z.unsqueeze(-1))
+                content = content + self.peak_embed(z)
         else:
             # the most object-like cells; a memory smaller than n_queries offers each cell
             # repeatedly

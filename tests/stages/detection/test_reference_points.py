@@ -170,6 +170,37 @@ def test_peaks_are_ranked_against_their_range_rows_noise():
     assert "row_stats" in head.state_dict()                     # saved with the head
 
 
+def test_a_frame_floor_ignores_a_weather_that_lifts_every_row():
+    """`peak_floor: frame` (decision 0220): z-scores are measured from the frame's own row
+    median, so a floor raised by 2 everywhere leaves the object's z as it was; from the train
+    mean every bin of that frame gains 2 sd. `both` ranks as `train` and carries both."""
+    bins = cell_refs([(64, 27)], DEMO_AXES, (64, 27))
+    refs = cell_refs([(8, 4)], DEMO_AXES, (64, 27))
+    kw = dict(d_model=16, n_queries=1, layers=1, heads=2, ffn=32, local=(5, (64, 27), bins),
+              window=3, proposals="peaks")
+    g = torch.Generator().manual_seed(0)
+    train = torch.randn(100, 64, 27, generator=g)
+    frame = torch.randn(1, 5, 64, 27, generator=g) * 0.01
+    frame[0, 0, 20, 7] += 6.0
+    lifted = frame.clone()
+    lifted[:, 0] += 2.0
+    z = {}
+    for floor in ("train", "frame", "both"):
+        head = DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], peak_floor=floor, **kw)
+        head.set_row_stats(train)
+        for name, x in (("calm", frame), ("lifted", lifted)):
+            ref, z[floor, name] = head.peak_refs(x, with_score=True)
+            assert torch.equal(ref[0, 0], bins[20 * 27 + 7])
+    assert abs(float(z["train", "lifted"] - z["train", "calm"]) - 2.0) < 0.1
+    assert abs(float(z["frame", "lifted"] - z["frame", "calm"])) < 1e-3
+    assert z["both", "lifted"].shape == (1, 1, 2)
+    assert torch.allclose(z["both", "lifted"][..., 0], z["train", "lifted"][..., 0])
+    assert torch.allclose(z["both", "lifted"][..., 1], z["frame", "lifted"][..., 0])
+    assert "frame_row_stats" in head.state_dict()              # saved with the head
+    with pytest.raises(ValueError, match="peak_floor"):
+        DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], peak_floor="cfar", **kw)
+
+
 def test_peak_queries_can_carry_their_score_and_skip_the_dense_loss():
     from schemas.detect import DetectConfig
     from stages.detect import dense_cells
@@ -182,7 +213,7 @@ def test_peak_queries_can_carry_their_score_and_skip_the_dense_loss():
     frame[0, 0, 5, 5], frame[0, 0, 30, 20] = 2.0, 1.0
     _, z = DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], **kw).peak_refs(
         frame, with_score=True)
-    assert z[0].tolist() == [2.0, 1.0]
+    assert z[0, :, 0].tolist() == [2.0, 1.0]
     torch.manual_seed(0)
     plain = DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], **kw)
     torch.manual_seed(0)

@@ -89,32 +89,6 @@ def synthetic(root: Path, stride: int) -> dict:
     return arts
 
 
-def matched_pairs(gt: list, pred: list):
-    """(|Δrange| m, |Δazimuth| deg) of every pair the caption metric scores: within each
-    (frame, class) the Hungarian assignment on `metrics._pair_cost`, as `frame_stats` does
-    (no distance gate). `gt`, `pred`: per frame, lists of parsed objects."""
-    import numpy as np
-    from scipy.optimize import linear_sum_assignment
-
-    from stages.captioning.metrics import _pair_cost
-
-    def arr(objs):
-        return (np.array([np.nan if o.range_m is None else o.range_m for o in objs]),
-                np.array([np.nan if o.azimuth_deg is None else o.azimuth_deg for o in objs]),
-                np.array([-1 if o.sector is None else o.sector for o in objs]))
-
-    dr, da = [], []
-    for g, p in zip(gt, pred):
-        for cls in {o.cls for o in g} & {o.cls for o in p}:
-            (gr, ga, gs), (pr, pa, ps) = arr([o for o in g if o.cls == cls]), \
-                arr([o for o in p if o.cls == cls])
-            rows, cols = linear_sum_assignment(_pair_cost(pr[:, None], pa[:, None], ps[:, None],
-                                                          gr[None], ga[None], gs[None]))
-            dr.extend(np.abs(pr[rows] - gr[cols]).tolist())
-            da.extend(np.abs(pa[rows] - ga[cols]).tolist())
-    return np.array(dr), np.array(da)
-
-
 def _near(objs_a: list, objs_b: list, near_m: float, near_deg: float) -> list[bool]:
     """For each object of `objs_a`: is a same-class object of `objs_b` within the gate?"""
     return [any(b.cls == a.cls and abs(b.range_m - a.range_m) <= near_m
@@ -126,7 +100,10 @@ def breakdown(gt: list, pred: list, near_m: float, near_deg: float) -> dict:
     """Near / gross split of the caption metric's matched pairs (module docstring)."""
     import numpy as np
 
-    dr, da = matched_pairs(gt, pred)
+    from stages.captioning.metrics import matched_pairs
+
+    pairs = matched_pairs(gt, pred)
+    dr, da = pairs["range_err"], pairs["azimuth_err"]
     ok = np.isfinite(dr) & np.isfinite(da)
     dr, da = dr[ok], da[ok]
     near = (dr <= near_m) & (da <= near_deg)

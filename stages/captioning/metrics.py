@@ -58,30 +58,20 @@ def _pair_cost(pr, pa, ps, gr, ga, gs):
     return dr + AZ_TIEBREAK * np.where(np.isfinite(da), da, dsec)
 
 
-def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[ParsedObject]],
-                failed: Sequence[bool] | None = None) -> np.ndarray:
-    """Per-frame counts (n_frames × len(STATS)) for GT and predicted objects of each frame."""
+def _counts(frames: np.ndarray, classes: np.ndarray, n: int) -> np.ndarray:
+    """(n, classes) objects per frame and class."""
+    n_cls = len(WORD_ID)
+    return np.bincount(frames * n_cls + classes, minlength=n * n_cls).reshape(n, n_cls)
+
+
+def _match(g, p, g_count: np.ndarray, p_count: np.ndarray):
+    """(pred index, GT index) of every scored pair: within each (frame, class) group present on
+    both sides, the Hungarian assignment on `_pair_cost` (no distance gate). `g`, `p`: the
+    `_arrays` of the GT and predicted frames; `*_count`: their `_counts`."""
     from scipy.optimize import linear_sum_assignment
 
-    n = len(gt)
-    if len(pred) != n:
-        raise ValueError(f"{len(pred)} prediction frames for {n} GT frames")
+    (gf, gc, gr, ga, gs), (pf, pc, pr, pa, ps) = g, p
     n_cls = len(WORD_ID)
-    out = np.zeros((n, len(STATS)))
-    out[:, _C["frames"]] = 1
-    if failed is not None:
-        out[:, _C["failed"]] = np.asarray(failed, dtype=float)
-    gf, gc, gr, ga, gs = _arrays(gt)
-    pf, pc, pr, pa, ps = _arrays(pred)
-    g_count = np.bincount(gf * n_cls + gc, minlength=n * n_cls).reshape(n, n_cls)
-    p_count = np.bincount(pf * n_cls + pc, minlength=n * n_cls).reshape(n, n_cls)
-    out[:, _C["tp"]] = np.minimum(g_count, p_count).sum(1)
-    out[:, _C["n_gt"]] = g_count.sum(1)
-    out[:, _C["n_pred"]] = p_count.sum(1)
-    halluc = g_count[pf, pc] == 0
-    out[:, _C["halluc"]] = np.bincount(pf[halluc], minlength=n)
-
-    # Class-gated matching: pairs within each (frame, class) group present on both sides.
     g_key, p_key = gf * n_cls + gc, pf * n_cls + pc
     g_order, p_order = np.argsort(g_key, kind="stable"), np.argsort(p_key, kind="stable")
     g_sorted, p_sorted = g_key[g_order], p_key[p_order]
@@ -98,7 +88,43 @@ def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[Pa
         rows, cols = linear_sum_assignment(cost)
         pi.append(pidx[rows])
         gi.append(gidx[cols])
-    pi, gi = np.concatenate(pi).astype(np.int64), np.concatenate(gi).astype(np.int64)
+    return np.concatenate(pi).astype(np.int64), np.concatenate(gi).astype(np.int64)
+
+
+def matched_pairs(gt: Sequence[Sequence[ParsedObject]],
+                  pred: Sequence[Sequence[ParsedObject]]) -> dict[str, np.ndarray]:
+    """The pairs `frame_stats` scores, one entry each: `frame` (index), `range_err` and
+    `azimuth_err` (absolute; NaN where a side lacks the number)."""
+    n = len(gt)
+    if len(pred) != n:
+        raise ValueError(f"{len(pred)} prediction frames for {n} GT frames")
+    g, p = _arrays(gt), _arrays(pred)
+    pi, gi = _match(g, p, _counts(g[0], g[1], n), _counts(p[0], p[1], n))
+    return {"frame": p[0][pi], "range_err": np.abs(p[2][pi] - g[2][gi]),
+            "azimuth_err": np.abs(p[3][pi] - g[3][gi])}
+
+
+def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[ParsedObject]],
+                failed: Sequence[bool] | None = None) -> np.ndarray:
+    """Per-frame counts (n_frames × len(STATS)) for GT and predicted objects of each frame."""
+    n = len(gt)
+    if len(pred) != n:
+        raise ValueError(f"{len(pred)} prediction frames for {n} GT frames")
+    out = np.zeros((n, len(STATS)))
+    out[:, _C["frames"]] = 1
+    if failed is not None:
+        out[:, _C["failed"]] = np.asarray(failed, dtype=float)
+    gf, gc, gr, ga, gs = _arrays(gt)
+    pf, pc, pr, pa, ps = _arrays(pred)
+    g_count, p_count = _counts(gf, gc, n), _counts(pf, pc, n)
+    out[:, _C["tp"]] = np.minimum(g_count, p_count).sum(1)
+    out[:, _C["n_gt"]] = g_count.sum(1)
+    out[:, _C["n_pred"]] = p_count.sum(1)
+    halluc = g_count[pf, pc] == 0
+    out[:, _C["halluc"]] = np.bincount(pf[halluc], minlength=n)
+
+    # class-gated: pairs within each (frame, class) group present on both sides
+    pi, gi = _match((gf, gc, gr, ga, gs), (pf, pc, pr, pa, ps), g_count, p_count)
     frame = pf[pi]
     dr, da = np.abs(pr[pi] - gr[gi]), np.abs(pa[pi] - ga[gi])
     has_r, has_a = np.isfinite(dr), np.isfinite(da)

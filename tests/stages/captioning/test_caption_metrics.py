@@ -43,6 +43,23 @@ def test_hand_computed_frames():
     assert np.isnan(per_frame["f1"][1])  # nothing to find, nothing predicted: undefined
 
 
+def test_matched_pairs_are_the_pairs_the_metric_scores():
+    """`matched_pairs` (what bench/detect.py breaks down) lists the pairs `frame_stats` sums."""
+    gt = [[J("sedan", 10, 0), J("sedan", 20, 10), J("pedestrian", 5, -20)], [],
+          [J("sedan", 30, 0)]]
+    pred = [[J("sedan", 12, 2), J("truck", 30, 0), J("sedan", 19, 6), J("sedan", 40, 0)],
+            [J("sedan", 5, 0)], [J("sedan", 31, -3)]]
+    pairs = metrics.matched_pairs(gt, pred)
+    assert sorted(zip(pairs["frame"].tolist(), pairs["range_err"].tolist(),
+                      pairs["azimuth_err"].tolist())) == [(0, 1.0, 4.0), (0, 2.0, 2.0),
+                                                           (2, 1.0, 3.0)]
+    m = metrics.summarise(metrics.frame_stats(gt, pred))
+    assert m["range_mae"] == pytest.approx(pairs["range_err"].mean())
+    assert m["azimuth_mae"] == pytest.approx(pairs["azimuth_err"].mean())
+    with pytest.raises(ValueError, match="prediction frames"):
+        metrics.matched_pairs(gt, pred[:2])
+
+
 def test_near_pairs_split_localisation_from_wrong_objects():
     # sedans: 10<->12 (2 m, 3 deg: near), 30<->45 (15 m: a missed object paired with another,
     # not near), truck 50<->52 at 9 deg (outside the azimuth gate)

@@ -7,6 +7,7 @@ seconds, val loss, val caption F1, range and azimuth MAE on matched objects, val
 val split decides; the test split is never looked at here.
 
 Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--grid NAME]
+       python bench/detect.py --store DIR --val-also 47,118,130   # a larger val, see below
        python bench/detect.py --synthetic [--stride 8]   # timing only, no store needed
   --grid features   map / tokens / pyramid at the demo defaults
   --grid epochs     4 / 8 / 16 epochs      (also: lr, width, layers, finetune)
@@ -14,6 +15,11 @@ Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--
 --synthetic builds hand-made frames at the demo's sizes (2,400 train, 1,200 val, 1,200 test
 frames of 5 x 64 x 27; tests/stages/detection/detect_fixture.py) over a fresh encoder of the given
 output stride: its quality figures mean nothing, its wall time is the stage's at demo scale.
+
+`--val-also SEQ,...` moves those train sequences to val for the head (training, epoch and
+threshold choice, and every val figure here): val has one sequence of most weathers, too few
+to compare head options on one weather. The Stage-1 encoder was aligned on those sequences, so
+their figures are optimistic; they serve to compare head options, not to report.
 
 Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
 seconds of both stages (features, training, prediction, threshold choice, val AP;
@@ -207,6 +213,24 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
             "val_duplicates": round(sum(dup) / max(1, len(dup)), 3), "val_sweep": sweep}
 
 
+def move_to_val(seqs: set[int]) -> None:
+    """Relabel the train frames of `seqs` as val wherever the head's stages and this bench
+    read the frame index (`--val-also`)."""
+    from stages import detect, detect_predict
+    from stages.common import frames
+
+    read = frames.read_frames
+
+    def relabelled(ingest, parts=None):
+        out = read(ingest, parts)
+        for rec in out:
+            if rec["split"] == "train" and rec["seq"] in seqs:
+                rec["split"] = "val"
+        return out
+
+    frames.read_frames = detect.read_frames = detect_predict.read_frames = relabelled
+
+
 def main() -> None:
     import yaml
 
@@ -230,7 +254,11 @@ def main() -> None:
     ap.add_argument("--near-m", type=float, default=NEAR_RANGE_M, help="near-pair gate, range (m)")
     ap.add_argument("--near-deg", type=float, default=NEAR_AZIMUTH_DEG,
                     help="near-pair gate, azimuth (deg)")
+    ap.add_argument("--val-also", default="",
+                    help="comma-separated train sequences the head treats as val")
     args = ap.parse_args()
+    if args.val_also:
+        move_to_val({int(x) for x in args.val_also.split(",")})
     base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
     pbase = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.p)}
     if args.synthetic:

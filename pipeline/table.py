@@ -383,11 +383,12 @@ def write(results: Sequence[VariantResult], req: TableRequest, out_dir: Path) ->
         from stages.captioning.figures import variant_weather_bars
 
         path = out_dir / "table1_weather.png"
-        cis = {r.variant.name: r.scores.get("ci", {}).get("per_weather", {}) for r in present}
+        shown = [*present, *heads]          # the head columns beside their captioners
+        cis = {r.variant.name: r.scores.get("ci", {}).get("per_weather", {}) for r in shown}
         cis.update({label: s.get("baselines_ci", {}).get("prior", {}).get("per_weather", {})
                     for label, s in priors})
         n_seq = {w: n for r in present for w, n in r.scores.get("sequences_per_weather", {}).items()}
-        variant_weather_bars({r.variant.name: r.scores.get("per_weather", {}) for r in present},
+        variant_weather_bars({r.variant.name: r.scores.get("per_weather", {}) for r in shown},
                              {label: s.get("baselines_per_weather", {}).get("prior", {})
                               for label, s in priors}, path, cis, n_seq)
         written.append(path)

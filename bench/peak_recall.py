@@ -62,6 +62,7 @@ def main() -> None:
     from stages.common.jsonl import read_jsonl
     from stages.detect_predict import _gt_objects
     from stages.detection.head import radar_axes, radar_frame_ids, radar_set, radar_stats
+    from stages.nn.detr_head import _less_row_median
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", type=Path, required=True)
@@ -83,13 +84,14 @@ def main() -> None:
         radar = radar_set(project.path, [f["frame_id"] for f in frames[split]], stats)
         return torch.stack([radar[i][0] for i in range(len(radar))]), radar_axes(radar)
 
-    def from_frame_floor(p):
-        return p - p.median(dim=-1, keepdim=True).values
+    def object_z(z, o):    # the strongest z-score of the 3 x 3 bins at a caption object
+        ri, ai = int(np.abs(rax - o.range_m).argmin()), int(np.abs(aax - o.azimuth_deg).argmin())
+        return float(z[max(ri - 1, 0):ri + 2, max(ai - 1, 0):ai + 2].max())
 
     train, _ = power("train")
     val, (rax, aax) = power("val")
     mean, sd = train.mean(dim=(0, 2))[:, None], train.std(dim=(0, 2))[:, None]
-    f_train = from_frame_floor(train)
+    f_train = _less_row_median(train)
     f_mean, f_sd = f_train.mean(dim=(0, 2))[:, None], f_train.std(dim=(0, 2))[:, None]
     def frame_offset(p):   # the frame's median residual from the train row means, one number
         return p - mean - (p - mean).flatten(1).median(dim=1).values[:, None, None]
@@ -97,7 +99,7 @@ def main() -> None:
     o_train = frame_offset(train)
     o_sd = o_train.std(dim=(0, 2))[:, None]
     scored = {"train floor": (val - mean) / sd,
-              "frame floor": (from_frame_floor(val) - f_mean) / f_sd,
+              "frame floor": (_less_row_median(val) - f_mean) / f_sd,
               "frame offset": frame_offset(val) / o_sd}
     gt = _gt_objects(frames["val"], CaptionsConfig())
     n_obj = sum(len(g) for g in gt)
@@ -149,9 +151,7 @@ def main() -> None:
                                  ("val", frames["val"], gt, scored["train floor"])):
         for i, (f, g) in enumerate(zip(fr, g_all)):
             for o in g:
-                ri = int(np.abs(rax - o.range_m).argmin())
-                ai = int(np.abs(aax - o.azimuth_deg).argmin())
-                zmax = float(zz[i, max(ri - 1, 0):ri + 2, max(ai - 1, 0):ai + 2].max())
+                zmax = object_z(zz[i], o)
                 visible[(f["weather"], split)]["all"].append(zmax > 3)
                 if o.range_m > 40:
                     visible[(f["weather"], split)]["far"].append(zmax > 3)
@@ -166,8 +166,7 @@ def main() -> None:
     by_class = collections.defaultdict(list)
     for i, g in enumerate(gt):
         for o in g:
-            ri, ai = int(np.abs(rax - o.range_m).argmin()), int(np.abs(aax - o.azimuth_deg).argmin())
-            by_class[o.cls].append(float(z[i, max(ri - 1, 0):ri + 2, max(ai - 1, 0):ai + 2].max()))
+            by_class[o.cls].append(object_z(z[i], o))
     for cls, v in sorted(by_class.items(), key=lambda kv: -len(kv[1])):
         v = np.array(v)
         print(f"{cls:18s} n {len(v):4d}  median z {np.median(v):5.2f}  z > 3: {(v > 3).mean():.2f}")

@@ -38,6 +38,9 @@ class DetectConfig(Section):
     # median (frame: a weather's raised noise floor does not raise every peak); both: ranked
     # from the train mean, the query embeds both z-scores (decision 0220)
     peak_floor: Literal["train", "frame", "both"] = "train"
+    # train only on the objects the frame shows: those whose 3 x 3 bins reach this row z-score
+    # (against the train rows, the peaks' floor); null: every object in the FOV or region (0221)
+    target_min_z: float | None = Field(2.0, ge=-10, le=50)
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128

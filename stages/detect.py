@@ -30,9 +30,11 @@ from schemas.detect import DetectConfig
 from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
-                                   build_head, check_objects, encode_target, load_encoder,
+                                   build_head, check_objects, encode_target, frame_power,
+                                   load_encoder,
                                    one_thread, radar_axes, radar_frame_ids, radar_set, radar_stats,
-                                   target_objects, trainable, trains_dense)
+                                   target_objects, trainable, trains_dense,
+                                   visible_targets)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -148,7 +150,7 @@ def train(job: dict, memories: Mapping[str, Memory] | None = None) -> None:
 def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     import torch
 
-    from stages.nn.detr_head import SetCriterion
+    from stages.nn.detr_head import SetCriterion, row_stats
     from stages.training import ddp, optim
     from stages.training.checkpoint import save_checkpoint, training_state
     from stages.training.job import job_digest, rank_batches, resume, step_plan
@@ -198,6 +200,15 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
             save_checkpoint(scratch, step, tensors, meta)
 
     targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
+    if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
+        axes, stats = radar_axes(train_mem.radar), row_stats(frame_power(train_mem))
+        for s, mem in memories.items():
+            z = (frame_power(mem) - stats[0][:, None]) / stats[1][:, None]
+            targets[s], dropped = visible_targets(targets[s], z, axes, cfg.target_min_z)
+            if ctx.is_main:
+                total_objects = sum(len(t) for t in job["targets"][s])
+                print(f"detect: {s}: {dropped} of {total_objects} target objects below "
+                      f"z = {cfg.target_min_z} (not trained on)", file=sys.stderr)
     start_epoch, skip = divmod(step, steps_per_epoch)
     for epoch in range(start_epoch, cfg.epochs):
         mine = rank_batches(train_mem.radar, cfg.seed, epoch, SHUFFLE_WINDOW, cfg.batch_size,

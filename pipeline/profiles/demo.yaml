@@ -109,6 +109,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   dense_loss: false       # with peaks: also train the cells' dense read-out
   peak_score: true        # with peaks: the query embeds its peak's row z-score
   peak_floor: train       # train | frame | both: a row's level: the train mean, the frame's row median, or both (0220)
+  target_min_z: 2.0       # train on the objects whose bins reach this row z-score; null: all (0221)
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128

@@ -50,6 +50,7 @@ detect:
                   # `input` and window 7 (the demo default, decision 0194) are unmeasured here
   window: 3
   proposals: cells  # peaks are found in the radar frame (local: input), unmeasured here
+  target_min_z: null  # train on every object: the visibility gate is unmeasured here
 
 finetune:
   encoder: radar

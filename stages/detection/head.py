@@ -36,6 +36,40 @@ def encode_target(o: dict) -> list[float]:
             o["x"] / r, o["y"] / r, o["l"] / s, o["w"] / s, math.sin(h), math.cos(h)]
 
 
+def frame_power(memory):
+    """(N, h, w): the radar frames' first channel (the compensated power) of a `Memory`'s
+    frames, from its cache with `local: input`, else read afresh."""
+    import torch
+
+    if memory.local == "input":
+        return memory.local_channel(0)
+    return torch.stack([memory.radar[i][0] for i in range(len(memory.radar))])
+
+
+def visible_targets(targets: list, z, axes: tuple, min_z: float) -> tuple[list, int]:
+    """(`targets` without the objects the radar frame does not show, how many were dropped).
+
+    `targets`: per frame (class ids, normalised boxes) as `target_tensors` gives them; `z`:
+    (N, h, w) the frames' power as row z-scores against the train rows (`row_stats`: the peaks'
+    default floor); `axes`: the bins' (range_m, azimuth_deg). An object is shown when the
+    strongest z of the 3 x 3 bins at its range and azimuth reaches `min_z`: the nuScenes
+    practice of training on boxes the sensor has returns from (decision 0221). Captions and
+    scores still hold every object."""
+    import numpy as np
+    import torch
+
+    r_axis, a_axis = (torch.as_tensor(np.asarray(a), dtype=torch.float32) for a in axes)
+    peak = torch.nn.functional.max_pool2d(z[:, None].float(), 3, stride=1, padding=1)[:, 0]
+    kept, dropped = [], 0
+    for i, (cls, box) in enumerate(targets):
+        ri = (box[:, :1] * SCALES["range_m"] - r_axis).abs().argmin(1)
+        ai = (box[:, 1:2] * SCALES["azimuth_deg"] - a_axis).abs().argmin(1)
+        shown = peak[i, ri, ai] >= min_z
+        dropped += int((~shown).sum())
+        kept.append((cls[shown], box[shown]))
+    return kept, dropped
+
+
 def check_objects(frames: list[dict]) -> None:
     """Every labelled object has the box numbers and a known class; else a ValueError naming
     the frame and object."""

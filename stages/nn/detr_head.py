@@ -47,6 +47,13 @@ def _less_row_median(power: Tensor) -> Tensor:
     return power - power.median(dim=-1, keepdim=True).values
 
 
+def row_stats(power: Tensor) -> Tensor:
+    """(2, h): the mean and standard deviation of each range row of `power` (N, h, w) over its
+    frames and azimuth bins: the level a peak's row z-score is measured from."""
+    p = power.detach().float().transpose(0, 1).reshape(power.shape[1], -1)
+    return torch.stack([p.mean(1), p.std(1).clamp_min(1e-6)])
+
+
 def mlp(d_in: int, d: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d), nn.ReLU(), nn.Linear(d, d), nn.ReLU(),
                          nn.Linear(d, d_out))
@@ -159,15 +166,11 @@ class DetrHead(nn.Module):
         """The per-range-row mean and standard deviation of `power` (N, h, w): the train
         frames' first local channel (less each frame's row median for the frame floor),
         which `peak_refs` standardises by."""
-        def stats(p: Tensor) -> Tensor:
-            p = p.transpose(0, 1).reshape(p.shape[1], -1)
-            return torch.stack([p.mean(1), p.std(1).clamp_min(1e-6)])
-
         power = power.detach().float()
         if self.peak_floor == "both":
-            self.frame_row_stats.copy_(stats(_less_row_median(power)))
-        self.row_stats.copy_(stats(_less_row_median(power) if self.peak_floor == "frame"
-                                   else power))
+            self.frame_row_stats.copy_(row_stats(_less_row_median(power)))
+        self.row_stats.copy_(row_stats(_less_row_median(power) if self.peak_floor == "frame"
+                                       else power))
 
     def _standardised(self, power: Tensor) -> Tensor:
         """(B, 1, h, w) power -> its row z-scores, from the train mean or the frame's row

@@ -40,11 +40,12 @@ LEGIT: dict[str, set[int]] = {
     "finetune.length_group": {0},         # 0: plain shuffle
     "score.bootstrap": {0},               # 0: no confidence intervals
     "score.qualitative_per_weather": {0},  # 0: no qualitative figure rows
-    "ingest.dz_m": {0, -1},
+    "ingest.dz_m": {0, -1},               # radar height above LiDAR in m: DPFT uses 0; below is < 0
     "detect.dropout": {0},                # 0: no dropout
     "detect.class_balance": {0},          # 0: every class weighted 1
     "detect_predict.score_threshold": {0},  # 0: every detection makes the caption
-    "detect_predict.min_box_score": {0},  # 0: every query goes to boxes.jsonl               # radar height above LiDAR in m: DPFT uses 0; below is < 0
+    "detect.target_min_z": {0, -1},       # a row z-score: 0 = the row's train mean
+    "detect_predict.min_box_score": {0},  # 0: every query goes to boxes.jsonl
 }
 
 

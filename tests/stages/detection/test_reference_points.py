@@ -201,6 +201,29 @@ def test_a_frame_floor_ignores_a_weather_that_lifts_every_row():
         DetrHead([16], [32], 2, refs, SCALES["azimuth_deg"], peak_floor="cfar", **kw)
 
 
+def test_targets_the_frame_does_not_show_are_not_trained_on():
+    """`detect.target_min_z` (decision 0221): an object whose 3 x 3 bins stay below the row
+    z-score is dropped from the set loss; one a bin beside its own lifts is kept."""
+    from stages.detect import target_tensors
+    from stages.detection.head import encode_target, visible_targets
+
+    r_axis, a_axis = DEMO_AXES
+    z = torch.zeros(2, 64, 27)
+    z[0, 21, 8] = 4.0                                  # next to object A's bin (20, 7)
+    z[1, 40, 3] = 2.5                                  # object C's bin, below the gate
+    def obj(cls, ri, ai):
+        return encode_target({"class": cls, "range_m": float(r_axis[ri]), "azimuth_deg":
+                              float(a_axis[ai]), "x": 0, "y": 0, "l": 4, "w": 2,
+                              "heading_deg": 0})
+    targets = [target_tensors([obj("Sedan", 20, 7), obj("Bus or Truck", 50, 20)]),
+               target_tensors([obj("Sedan", 40, 3)])]
+    kept, dropped = visible_targets(targets, z, DEMO_AXES, 3.0)
+    assert dropped == 2
+    assert kept[0][0].tolist() == [0] and torch.equal(kept[0][1], targets[0][1][:1])
+    assert len(kept[1][0]) == 0 and kept[1][1].shape == (0, 8)
+    assert visible_targets(targets, z, DEMO_AXES, 2.0)[1] == 1        # C is kept at z 2
+
+
 def test_peak_queries_can_carry_their_score_and_skip_the_dense_loss():
     from schemas.detect import DetectConfig
     from stages.detect import dense_cells

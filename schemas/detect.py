@@ -84,4 +84,6 @@ class DetectOutputs(Outputs):
     trainable_params: int
     metrics: dict[str, float | None]   # val_loss_best: the val figure the epoch was chosen on
     val_losses: list[float] = []
+    # per split, the target objects `target_min_z` left out of the set loss (decision 0221)
+    targets_below_min_z: dict[str, int] = {}
 

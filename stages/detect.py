@@ -185,8 +185,19 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
                                                          cfg.class_balance))
     steps_per_epoch, total, warmup = step_plan(len(train_mem), cfg.batch_size, cfg.epochs,
                                                cfg.warmup_frac, "detect")
+    targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
+    hidden: dict[str, int] = {}
+    if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
+        axes, stats = radar_axes(train_mem.radar), row_stats(frame_power(train_mem))
+        for s, mem in memories.items():
+            z = (frame_power(mem) - stats[0][:, None]) / stats[1][:, None]
+            targets[s], hidden[s] = visible_targets(targets[s], z, axes, cfg.target_min_z)
+            if ctx.is_main:
+                total_objects = sum(len(t) for t in job["targets"][s])
+                print(f"detect: {s}: {hidden[s]} of {total_objects} target objects below "
+                      f"z = {cfg.target_min_z} (not trained on)", file=sys.stderr)
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,
-            "resumed_from": []}
+            "resumed_from": [], "targets_below_min_z": hidden}
     step, saved = resume(job, model, opt, meta, ("history", "best", "done"), "detect", total,
                          ctx.is_main)
     best_state = {k[5:]: v for k, v in saved.items() if k.startswith("best.")}
@@ -199,16 +210,6 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
             tensors.update({f"best.{k}": v for k, v in best_state.items()})
             save_checkpoint(scratch, step, tensors, meta)
 
-    targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
-    if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
-        axes, stats = radar_axes(train_mem.radar), row_stats(frame_power(train_mem))
-        for s, mem in memories.items():
-            z = (frame_power(mem) - stats[0][:, None]) / stats[1][:, None]
-            targets[s], dropped = visible_targets(targets[s], z, axes, cfg.target_min_z)
-            if ctx.is_main:
-                total_objects = sum(len(t) for t in job["targets"][s])
-                print(f"detect: {s}: {dropped} of {total_objects} target objects below "
-                      f"z = {cfg.target_min_z} (not trained on)", file=sys.stderr)
     start_epoch, skip = divmod(step, steps_per_epoch)
     for epoch in range(start_epoch, cfg.epochs):
         mine = rank_batches(train_mem.radar, cfg.seed, epoch, SHUFFLE_WINDOW, cfg.batch_size,
@@ -299,6 +300,7 @@ def _run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path,
         "best": meta["best"], "metrics": metrics})
     return {"format": "json", "features": cfg.features, "n_memory_cells": cells,
             "best_epoch": meta["best"]["epoch"], "steps": meta["step"],
+            "targets_below_min_z": meta.get("targets_below_min_z", {}),
             "trainable_params": sum(p.numel() for p in model.parameters()),
             "metrics": metrics, "val_losses": [h["val_loss"] for h in meta["history"]]}
 

@@ -50,6 +50,7 @@ def test_head_learns_and_writes_captions_and_boxes(detect_small, tmp_path, featu
     outputs, predicted, out = _train_and_predict(cfg, detect_small, tmp_path, features)
     DetectOutputs.model_validate(outputs)
     DetectPredictOutputs.model_validate(predicted)
+    assert set(outputs["targets_below_min_z"]) == {"train", "val"}      # decision 0221
     losses = outputs["val_losses"]
     assert losses[-1] < 0.8 * losses[0]
     assert outputs["steps"] == 12 * (24 // 8)

@@ -31,10 +31,9 @@ from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
                                    build_head, check_objects, encode_target, frame_power,
-                                   load_encoder,
-                                   one_thread, radar_axes, radar_frame_ids, radar_set, radar_stats,
-                                   target_objects, trainable, trains_dense,
-                                   visible_targets)
+                                   load_encoder, one_thread, radar_axes, radar_frame_ids,
+                                   radar_set, radar_stats, target_objects, trainable,
+                                   trains_dense, visible_targets)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 

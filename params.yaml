@@ -14,7 +14,7 @@ simulate:
   frames_per_sequence: 40
   frame_stride: 5         # keep every 5th 10 Hz frame: 40 frames span a 20 s drive
   extra_frames_per_sequence: null  # frames of each extra train sequence (null: as above)
-  sequences: null         # null: the paper's 19 (Table II) + 48 train, 6 val, 8 test extras
+  sequences: null         # null: the paper's 19 (Table II) + 48 seeded (46 train, 2 val), 6 val, 8 test extras
   scenes: {}              # extra sequences re-driving a route: {id: {route, weather, severity}}
   seed: 0
   label_version: v1.0     # v1.0 | v1.0-short | v1.1 | v2.0 | v2.0-oneline | v2.1
@@ -25,13 +25,14 @@ ingest:
   roots: []               # K-RADAR root folders (source: kradar)
   geometry: null          # null: from the simulator, or full for kradar
   dz_m: 0.7               # radar height above the LiDAR frame (not in the calibration file)
-  split:                  # the paper's Table II + the demo's extras: 101-148 train (decision 0068),
-                          # 301-306 val, 201-208 test (3 sequences per test weather; decision 0110)
+  split:                  # the paper's Table II + the demo's extras: 101-148 train (decision 0068)
+                          # but 118 and 130 (heavy snow: val, decision 0222), 301-306 val,
+                          # 201-208 test (3 sequences per test weather; decision 0110)
     train: [1, 2, 3, 4, 6, 8, 9, 11, 14, 21, 28, 47, 101, 102, 103, 104, 105, 106, 107, 108, 109,
-            110, 111, 112, 113, 114, 115, 116, 117, 118, 119, 120, 121, 122, 123, 124, 125, 126,
-            127, 128, 129, 130, 131, 132, 133, 134, 135, 136, 137, 138, 139, 140, 141, 142, 143,
+            110, 111, 112, 113, 114, 115, 116, 117, 119, 120, 121, 122, 123, 124, 125, 126,
+            127, 128, 129, 131, 132, 133, 134, 135, 136, 137, 138, 139, 140, 141, 142, 143,
             144, 145, 146, 147, 148]
-    val: [5, 7, 23, 301, 302, 303, 304, 305, 306]
+    val: [5, 7, 23, 301, 302, 303, 304, 305, 306, 118, 130]
     test: [18, 38, 42, 46, 201, 202, 203, 204, 205, 206, 207, 208]
   heldout_weathers: [fog, lightsnow]  # a train/val sequence with one of these fails ingest
   on_bad_frame: quarantine  # quarantine | fail

@@ -7,7 +7,7 @@ seconds, val loss, val caption F1, range and azimuth MAE on matched objects, val
 val split decides; the test split is never looked at here.
 
 Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--grid NAME]
-       python bench/detect.py --store DIR --val-also 47,118,130   # a larger val, see below
+       python bench/detect.py --store DIR --val-also 47,107   # a larger val, see below
        python bench/detect.py --synthetic [--stride 8]   # timing only, no store needed
   --grid features   map / tokens / pyramid at the demo defaults
   --grid epochs     4 / 8 / 16 epochs      (also: lr, width, layers, finetune)
@@ -17,9 +17,10 @@ frames of 5 x 64 x 27; tests/stages/detection/detect_fixture.py) over a fresh en
 output stride: its quality figures mean nothing, its wall time is the stage's at demo scale.
 
 `--val-also SEQ,...` moves those train sequences to val for the head (training, epoch and
-threshold choice, and every val figure here): val has one sequence of most weathers, too few
-to compare head options on one weather. The Stage-1 encoder was aligned on those sequences, so
-their figures are optimistic; they serve to compare head options, not to report.
+threshold choice, and every val figure here): val has one sequence of most weathers (three of
+heavy snow since decision 0222), too few to compare head options on one weather. The Stage-1
+encoder was aligned on those sequences, so their figures are optimistic; they serve to compare
+head options, not to report.
 
 Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
 seconds of both stages (features, training, prediction, threshold choice, val AP;

@@ -13,11 +13,15 @@ PAPER_TEST = [18, 38, 42, 46]
 # The demo trains on 48 more simulated sequences (seeded road, light, weather and density): with
 # the paper's 12 alone every model learns "this kind of scene has this many objects" instead of
 # counting them (decision 0068). The paper profile lists the paper's split explicitly.
-DEMO_EXTRA_TRAIN = list(range(101, 149))
+# Two of them, both heavy snow, are val instead (decision 0222): see DEMO_EXTRA_VAL.
+DEMO_VAL_FROM_TRAIN = [118, 130]
+DEMO_EXTRA_TRAIN = [s for s in range(101, 149) if s not in DEMO_VAL_FROM_TRAIN]
 # Simulated val and test extras (fixed conditions, stages/kradar/scene.py): with the paper's four
 # test routes alone a weather is one sequence, and a CI over frames of one route says nothing
-# about the weather; test gets 3 sequences per test weather, val 9 sequences (decision 0110).
-DEMO_EXTRA_VAL = list(range(301, 307))
+# about the weather; test gets 3 sequences per test weather (decision 0110). Val gets 301-306
+# and two seeded heavy-snow sequences, so that heavy snow, the train weather with the most
+# invisible objects, has 3 val sequences to be judged on (decision 0222): 11 in all.
+DEMO_EXTRA_VAL = list(range(301, 307)) + DEMO_VAL_FROM_TRAIN
 DEMO_EXTRA_TEST = list(range(201, 209))
 # The paper's held-out weathers: never in Stage 1 or Stage 2 training (nor in val, which decides).
 HELDOUT_WEATHERS = ["fog", "lightsnow"]

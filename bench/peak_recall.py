@@ -62,7 +62,7 @@ def main() -> None:
     from stages.common.jsonl import read_jsonl
     from stages.detect_predict import _gt_objects
     from stages.detection.head import radar_axes, radar_frame_ids, radar_set, radar_stats
-    from stages.nn.detr_head import _less_row_median
+    from stages.nn.detr_head import _less_row_median, row_stats
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", type=Path, required=True)
@@ -90,9 +90,8 @@ def main() -> None:
 
     train, _ = power("train")
     val, (rax, aax) = power("val")
-    mean, sd = train.mean(dim=(0, 2))[:, None], train.std(dim=(0, 2))[:, None]
-    f_train = _less_row_median(train)
-    f_mean, f_sd = f_train.mean(dim=(0, 2))[:, None], f_train.std(dim=(0, 2))[:, None]
+    mean, sd = row_stats(train)[:, :, None]          # the head's train floor (decision 0219)
+    f_mean, f_sd = row_stats(_less_row_median(train))[:, :, None]
     def frame_offset(p):   # the frame's median residual from the train row means, one number
         return p - mean - (p - mean).flatten(1).median(dim=1).values[:, None, None]
 

@@ -30,10 +30,10 @@ from schemas.detect import DetectConfig
 from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
-                                   build_head, check_objects, encode_target, frame_power,
-                                   load_encoder, one_thread, radar_axes, radar_frame_ids,
-                                   radar_set, radar_stats, target_objects, trainable,
-                                   trains_dense, visible_targets)
+                                   build_head, check_objects, encode_target, load_encoder,
+                                   one_thread, radar_axes, radar_frame_ids, radar_set,
+                                   radar_stats, target_objects, trainable, trains_dense,
+                                   visible_targets)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -166,7 +166,7 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     head = build_head(cfg, encoder, tuple(train_mem.radar.frame_shape[1:]),
                       radar_axes(train_mem.radar))
     if cfg.proposals == "peaks":
-        head.set_row_stats(train_mem.local_channel(0))
+        head.set_row_stats(train_mem.radar_channel(0))
     model = trainable(cfg, encoder, head)
     for p in encoder.parameters():
         p.requires_grad_(cfg.finetune_encoder)
@@ -187,9 +187,10 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
     hidden: dict[str, int] = {}
     if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
-        axes, stats = radar_axes(train_mem.radar), row_stats(frame_power(train_mem))
+        power = {s: mem.radar_channel(0) for s, mem in memories.items()}
+        axes, stats = radar_axes(train_mem.radar), row_stats(power["train"])
         for s, mem in memories.items():
-            z = (frame_power(mem) - stats[0][:, None]) / stats[1][:, None]
+            z = (power[s] - stats[0][:, None]) / stats[1][:, None]
             targets[s], hidden[s] = visible_targets(targets[s], z, axes, cfg.target_min_z)
             if ctx.is_main:
                 total_objects = sum(len(t) for t in job["targets"][s])

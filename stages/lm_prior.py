@@ -55,6 +55,16 @@ def corpus(cfg: LmPriorConfig, captions: CaptionsConfig, geometry: str, fmt: str
     return torch.from_numpy(images[:, 0]), texts
 
 
+def image_encoder(model, merger=None):
+    """images -> image tokens: through the SigLIP merger when lm_prior trains one
+    (`vision_tower: siglip`), else through the model's own vision tower."""
+    from stages.vlm.vision import image_tokens
+
+    if merger is not None:
+        return lambda x: merger(x.float())
+    return lambda x: image_tokens(model, x.float())
+
+
 def image_caption_loss(model, tok, fmt: str, images, captions: list[str], batch_size: int = 64,
                        encode=None):
     """Mean caption cross-entropy (caption tokens only, as Stage 2) of image–caption pairs, the
@@ -62,9 +72,8 @@ def image_caption_loss(model, tok, fmt: str, images, captions: list[str], batch_
     import torch
 
     from stages.vlm.prompts import build_inputs, prompt_ids, target_ids
-    from stages.vlm.vision import image_tokens
 
-    encode = encode or (lambda x: image_tokens(model, x.float()))
+    encode = encode or image_encoder(model)
     model.eval()
     total = 0.0
     with torch.no_grad():
@@ -89,7 +98,7 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     from stages.vlm.prompts import (SCHEMA_PROMPTS, build_inputs, prompt_ids, prompt_text,
                                     positions, target_ids)
     from stages.vlm.tokenizer import IMAGE_PAD, special_ids, train_tokenizer
-    from stages.vlm.vision import image_size, image_tokens, vision_config
+    from stages.vlm.vision import image_size, vision_config
 
     art = inputs["captions"]
     fmt = caption_format(art)
@@ -118,8 +127,7 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     siglip, merger = None, None
     if cfg.vision and cfg.vision_tower == "siglip":
         siglip, merger = siglip_tower(inputs, vlm.hidden_size)
-    encode = ((lambda x: merger(x.float())) if merger is not None
-              else (lambda x: image_tokens(model, x.float())))
+    encode = image_encoder(model, merger)
 
     render_s, n_text = 0.0, cfg.batch_size
     if cfg.vision:

@@ -36,16 +36,6 @@ def encode_target(o: dict) -> list[float]:
             o["x"] / r, o["y"] / r, o["l"] / s, o["w"] / s, math.sin(h), math.cos(h)]
 
 
-def frame_power(memory):
-    """(N, h, w): the radar frames' first channel (the compensated power) of a `Memory`'s
-    frames, from its cache with `local: input`, else read afresh."""
-    import torch
-
-    if memory.local == "input":
-        return memory.local_channel(0)
-    return torch.stack([memory.radar[i][0] for i in range(len(memory.radar))])
-
-
 def visible_targets(targets: list, z, axes: tuple, min_z: float) -> tuple[list, int]:
     """(`targets` without the objects the radar frame does not show, how many were dropped).
 
@@ -255,16 +245,15 @@ class Memory:
             self._cache = cached_memory(self.encoder, self.radar, self.features,
                                         self.batch_size, self.label, self.local)
 
-    def local_channel(self, channel: int):
-        """(N, h, w): one channel of the local map (`local: input`: the radar frame) of every
-        frame, from the cache or read afresh."""
+    def radar_channel(self, channel: int):
+        """(N, h, w): one channel of every frame's radar input (channel 0: the compensated
+        power), from the feature cache when it holds the frame (`local: input`), else read
+        afresh."""
         import torch
 
-        h, w = self.radar.frame_shape[1:]
-        if self.local != "input":
-            raise ValueError(f"local_channel reads the radar frame, not the {self.local!r} map")
-        if self.frozen:
+        if self.frozen and self.local == "input":
             self.prepare()
+            h, w = self.radar.frame_shape[1:]
             return self._cache[-1][:, :, channel].reshape(-1, h, w)
         return torch.stack([self.radar[i][channel] for i in range(len(self.radar))])
 

@@ -116,20 +116,17 @@ class ZarrFrames(Dataset):
 
 # ----------------------------------------------------------------------------- bad frames
 SENSORS = ("radar", "camera")
-# finetune's `encoder` names what it trains on; each reads one sensor's frames.
-SENSOR_OF_ENCODER = {"radar": "radar", "radar_scratch": "radar", "camera": "camera"}
 
 
 def bad_frames(inputs: Mapping[str, Any], sensor: str) -> dict[str, str]:
-    """frame_id → why the frame's `sensor` input ("radar" | "camera", or a finetune encoder
-    name such as "radar_scratch", which reads radar) is unusable.
+    """frame_id → why the frame's `sensor` input ("radar" | "camera"; a finetune encoder's
+    sensor is `stages.vlm.encoders.SENSOR_OF_ENCODER`) is unusable.
 
     radar: every frame `project` wrote as NaN (its `outputs.bad_frames`: a tesseract ingest
     flagged, or one that failed to inflate under `project.on_bad_frame: nan`). camera: a camera
     file ingest flagged (frames.jsonl `faults`) or `teacher` could not decode (its
     `outputs.bad_frames`). Every stage that trains on or encodes a sensor masks these frames
     (decision 0160); `inputs` are a stage's input artifacts (`project`, `ingest`, `teacher`)."""
-    sensor = SENSOR_OF_ENCODER.get(sensor, sensor)
     if sensor == "radar":
         return {b["frame_id"]: b["reason"]
                 for b in inputs["project"].outputs.get("bad_frames", [])}

@@ -36,7 +36,7 @@ MAE of each, the share of the total error the gross ones carry, and
 places within the near gate, in the caption or beyond its top-k) and `val_duplicates` (the
 share of caption objects with a same-class caption object within 3 m), and `val_per_weather`
 the F1, MAEs and near share of each val weather (one sequence for most: read with care). `val_sweep` gives
-F1 / MAEs / near share at every confidence threshold of detect_predict's grid, from the same
+F1 / near F1 / MAEs / near share at every confidence threshold of detect_predict's grid, from the same
 boxes.
 """
 from __future__ import annotations
@@ -130,7 +130,7 @@ def breakdown(gt: list, pred: list, near_m: float, near_deg: float) -> dict:
 
 
 def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float,
-                   near_deg: float) -> dict:
+                   near_deg: float, threshold_by: str) -> dict:
     """The val error breakdown and threshold sweep of one detect_predict output `pout`."""
     import math
 
@@ -182,13 +182,14 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
         p = objects(t)
         m = caption_scores(frames, dets, t, captions, gt)
         b = breakdown(gt, p, near_m, near_deg)
-        sweep.append({"t": t, "f1": round(m["f1"] or 0, 4), "range_mae": b["range_mae"],
+        sweep.append({"t": t, "f1": round(m["f1"] or 0, 4),
+                      "near_f1": round(m["near_f1"], 4), "range_mae": b["range_mae"],
                       "azimuth_mae": b["azimuth_mae"], "near_share": b["near_share"],
                       "pairs": b["n"]})
     nms = []
     for radius in (0.0, 1.5, 2.0, 3.0, 4.0):   # 0: none (AP from boxes.jsonl, score >= min_box)
         sup = [suppress(d, radius) if radius else d for d in dets]
-        t, m = choose_threshold(frames, sup, captions)
+        t, m = choose_threshold(frames, sup, captions, threshold_by)
         b = breakdown(gt, [parse.parse(caption_text(d, t, captions), "json",
                                        captions.top_k).objects for d in sup],
                       near_m, near_deg)
@@ -286,7 +287,8 @@ def main() -> None:
             res["metrics"].update(pred["metrics"])
             history = json.loads((scratch / "checkpoint.json").read_text())["history"]
             diag = val_diagnostic(arts["ingest"], pout, pred["score_threshold"],
-                                  CaptionsConfig(), args.near_m, args.near_deg)
+                                  CaptionsConfig(), args.near_m, args.near_deg,
+                                  DetectPredictConfig(**pbase).threshold_by)
         speeds = [h["steps_per_s"] for h in history if "steps_per_s" in h]
         row = {"config": {**base, **extra}, "predict": pbase, "synthetic": args.synthetic,
                "seconds": round(seconds, 1), "predict_seconds": round(predict_s, 1),

@@ -2,6 +2,8 @@
 frames (issue 13, issue 14)."""
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from .base import BatchSize, Outputs, Section
@@ -9,7 +11,10 @@ from .base import BatchSize, Outputs, Section
 
 class DetectPredictConfig(Section):
     # Prediction only: changing these re-predicts, it does not retrain the head (`detect`).
-    score_threshold: float | None = Field(None, ge=0, le=1)  # None: best caption F1 on val
+    score_threshold: float | None = Field(None, ge=0, le=1)  # None: chosen on val, by:
+    # near_f1 = the caption F1 counting only objects written within the near-pair gate of a GT
+    # object (a detector's F1 at a centre distance); caption_f1 = the caption F1 (decision 0223)
+    threshold_by: Literal["near_f1", "caption_f1"] = "near_f1"
     min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
     # Drop a detection within this BEV distance (m) of a higher-scoring one of its class,
     # before the captions, boxes and AP (duplicates; decision 0194); null: keep them all

@@ -3,7 +3,9 @@
 edit reruns it, never the head's training (docs/store.md §1.3).
 
 Selection on val only: the confidence threshold that turns detections into captions is the one
-with the best val caption F1 (unless `detect_predict.score_threshold` is set). A detection
+with the best val near F1 (`threshold_by`; decision 0223): the caption F1 counting a written
+object only when it lies within the near-pair gate of a GT object of its class (unless
+`detect_predict.score_threshold` is set). A detection
 within `nms_m` of a higher-scoring one of its class is dropped first (decision 0194). Artifact
 files, for the val and test frames:
 
@@ -69,16 +71,32 @@ def caption_scores(frames: list[dict], dets: list[list[dict]], threshold: float,
     gt = _gt_objects(frames, captions) if gt is None else gt
     pred = [parse.parse(caption_text(d, threshold, captions), "json", captions.top_k).objects
             for d in dets]
-    return metrics.summarise(metrics.frame_stats(gt, pred))
+    stats = metrics.frame_stats(gt, pred)
+    return {**metrics.summarise(stats), "near_f1": near_f1(stats)}
 
 
-def choose_threshold(frames, dets, captions: CaptionsConfig) -> tuple[float, dict]:
-    """The confidence threshold with the best val caption F1 (ties: the lower one)."""
+def near_f1(stats) -> float:
+    """The caption F1 with a written object counted as found only when it is a near pair
+    (within decision 0212's gate, 4 m and 8°, of a GT object of its class): a detector's F1
+    at a centre-distance gate. The caption F1 also counts a right-class object written in the
+    wrong place."""
+    from stages.captioning import metrics
+
+    c = dict(zip(metrics.STATS, stats.sum(0)))
+    written = c["n_pred"] + c["n_gt"]
+    return float(2 * c["near_n"] / written) if written else 0.0
+
+
+def choose_threshold(frames, dets, captions: CaptionsConfig,
+                     by: str = "near_f1") -> tuple[float, dict]:
+    """The confidence threshold with the best val `by` (near_f1 | caption_f1; ties: the
+    lower threshold), and the val caption figures at it."""
+    key = {"near_f1": "near_f1", "caption_f1": "f1"}[by]
     gt = _gt_objects(frames, captions)
     best = None
     for t in THRESHOLDS:
         m = caption_scores(frames, dets, t, captions, gt)
-        if best is None or (m["f1"] or 0) > (best[1]["f1"] or 0) + 1e-12:
+        if best is None or (m[key] or 0) > (best[1][key] or 0) + 1e-12:
             best = (t, m)
     return best
 
@@ -140,7 +158,8 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
 
     val_frames = [frames[f] for f in ids["val"]]
     if cfg.score_threshold is None:
-        threshold, val_caption = choose_threshold(val_frames, results["val"], captions)
+        threshold, val_caption = choose_threshold(val_frames, results["val"], captions,
+                                                  cfg.threshold_by)
     else:
         threshold = cfg.score_threshold
         val_caption = caption_scores(val_frames, results["val"], threshold, captions)
@@ -169,6 +188,7 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
                "val_f1": val_caption["f1"], "val_range_mae": val_caption["range_mae"],
                "val_azimuth_mae": val_caption["azimuth_mae"],
                "val_precision": val_caption["precision"], "val_recall": val_caption["recall"],
+               "val_near_f1": val_caption["near_f1"],
                **{f"val_ap_{k}": v for k, v in val_ap["overall"].items()},
                **{k: align_metrics.get(k) for k in PROBES}}
     write_json_atomic(out / CONFIG_FILE, {"detect_key": inputs["detect"].key,

@@ -136,7 +136,8 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   nproc: 1
 
 detect_predict:           # the trained head on the val and test frames (a test edit reruns only this)
-  score_threshold: null   # null: the confidence with the best val caption F1
+  score_threshold: null   # null: the confidence with the best val `threshold_by`
+  threshold_by: near_f1   # near_f1: objects count only where they are (0223); caption_f1
   min_box_score: 0.01
   nms_m: 3.0              # drop same-class detections this close (m) to a higher-scoring one; null: off (0194)
   batch_size: 64

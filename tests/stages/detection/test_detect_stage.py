@@ -114,6 +114,27 @@ def test_captions_follow_the_gt_rules():
         {"class": "sedan", "azimuth_deg": -3, "range_m": 30}]}
 
 
+def test_the_threshold_counts_objects_where_they_are_by_default():
+    """Decision 0223. Frame a: the head's only Sedan is 30 m from the GT one; frame b: a sure
+    Sedan where the GT one is and an unsure one 30 m off. At 0.30 the caption F1 counts both
+    unsure Sedans (their class is right: 0.8 against 0.67 at 0.35); the near F1 counts neither
+    (0.4 against 0.67), so it keeps only the sure one."""
+    def sedan(range_m, score=None):
+        return {"class": "Sedan", "range_m": range_m, "azimuth_deg": 0.0,
+                **({} if score is None else {"score": score})}
+
+    frames = [{"objects": [sedan(20.0)]}, {"objects": [sedan(30.0)]}]
+    dets = [[sedan(50.0, 0.3)], [sedan(30.0, 0.9), sedan(60.0, 0.3)]]
+    caps = CaptionsConfig(top_k=4)
+    t_caption, m_caption = detect_predict.choose_threshold(frames, dets, caps, "caption_f1")
+    t_near, m_near = detect_predict.choose_threshold(frames, dets, caps)
+    assert t_caption == 0.05 and m_caption["f1"] == pytest.approx(0.8)
+    assert m_caption["near_f1"] == pytest.approx(0.4)
+    assert t_near == 0.35 and m_near["near_f1"] == pytest.approx(2 / 3)
+    assert m_near["f1"] == pytest.approx(2 / 3) and m_near["range_mae"] == 0
+    assert DetectPredictConfig().threshold_by == "near_f1"
+
+
 def test_killed_training_resumes_exactly(detect_small, tmp_path, monkeypatch):
     cfg = DetectConfig(epochs=3, checkpoint_every=2, **SMALL)
     out, scratch = _dirs(tmp_path, "whole")

@@ -44,7 +44,7 @@ class DetectConfig(Section):
     finetune_encoder: bool = False   # True: train the encoder too (at encoder_lr)
     encoder_lr: LearningRate = 1e-4
     d_model: Width = 128
-    n_queries: Small = 24                # at most this many objects per frame
+    n_queries: Small = 48                # at most this many objects per frame (decision 0224)
     layers: Small = 2                    # decoder layers (decision 0193)
     heads: Small = 4
     ffn: Width = 256
@@ -64,7 +64,7 @@ class DetectConfig(Section):
     eval_every: Epochs = 2               # epochs between val losses; the best epoch is kept
     checkpoint_every: Steps = 200        # steps; a killed run resumes from the last one
     seed: Seed = 0
-    nproc: Procs = 1                     # > 1: data-parallel under torchrun (gloo on CPU)
+    nproc: Procs = 2                     # > 1: data-parallel under torchrun (gloo on CPU; 0224)
 
     @model_validator(mode="after")
     def _peaks_need_the_frame(self) -> "DetectConfig":

@@ -114,7 +114,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   finetune_encoder: false # true: train the encoder too, at encoder_lr
   encoder_lr: 0.0001
   d_model: 128
-  n_queries: 24
+  n_queries: 48           # the strongest 48 peaks: 24 left 30 % of the missed objects unproposed (0224)
   layers: 2               # decision 0193
   heads: 4
   ffn: 256
@@ -133,7 +133,7 @@ detect:                   # the set-prediction head on the Stage-1 encoder (docs
   eval_every: 2           # epochs between val losses; the best epoch's weights are kept
   checkpoint_every: 200
   seed: 0
-  nproc: 1
+  nproc: 2                # two processes, one per core: 48 queries within the 2 minutes (0224)
 
 detect_predict:           # the trained head on the val and test frames (a test edit reruns only this)
   score_threshold: null   # null: the confidence with the best val `threshold_by`

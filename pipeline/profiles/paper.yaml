@@ -51,6 +51,8 @@ detect:
   window: 3
   proposals: cells  # peaks are found in the radar frame (local: input), unmeasured here
   target_min_z: null  # train on every object: the visibility gate is unmeasured here
+  n_queries: 24       # the demo's 48 (decision 0224) is unmeasured here
+  nproc: 1
 
 finetune:
   encoder: radar

@@ -49,6 +49,7 @@ detect:
   layers: 1
   n_queries: 8
   eval_every: 1
+  nproc: 1
 
 finetune:
   epochs: 1

@@ -18,7 +18,8 @@ from stages.captioning import parse
 from stages.detection.head import caption_text
 from stages.training.checkpoint import load_checkpoint
 
-SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3)
+SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3,
+             nproc=1)
 
 
 def _dirs(root, name):
@@ -192,7 +193,7 @@ def test_finetuning_the_encoder_changes_it(detect_small, tmp_path):
 
 def test_two_processes_follow_one(detect_small, tmp_path):
     cfg1 = DetectConfig(epochs=2, **SMALL)
-    cfg2 = DetectConfig(epochs=2, nproc=2, **SMALL)
+    cfg2 = DetectConfig(**{**SMALL, "epochs": 2, "nproc": 2})
     o1 = detect.run(cfg1, detect_small, *_dirs(tmp_path, "one"), captions=CaptionsConfig())
     o2 = detect.run(cfg2, detect_small, *_dirs(tmp_path, "two"), captions=CaptionsConfig())
     # The loss denominators are those of the global batch (all-reduced, as DETR's box count),

@@ -189,8 +189,8 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
         power = {s: mem.radar_channel(0) for s, mem in memories.items()}
         axes, stats = radar_axes(train_mem.radar), row_stats(power["train"])
-        for s, mem in memories.items():
-            z = (power[s] - stats[0][:, None]) / stats[1][:, None]
+        for s, p in power.items():
+            z = (p - stats[0][:, None]) / stats[1][:, None]
             targets[s], hidden[s] = visible_targets(targets[s], z, axes, cfg.target_min_z)
             if ctx.is_main:
                 total_objects = sum(len(t) for t in job["targets"][s])

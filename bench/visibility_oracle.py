@@ -12,6 +12,10 @@ detection within the near-pair gate, above the threshold), right class below the
 wrong class, or no detection near; with each group's median z, the rank of its peak among the
 frame's 3 x 3 maxima and its range.
 
+It reads the store's latest refs (ingest, project, align), as bench/detect.py and
+bench/peak_recall.py do: after `pipeline table --run` those are the last variant's (66ch, say),
+so run the default `pipeline run` last for the demo's figures.
+
 Usage: python bench/visibility_oracle.py --store DIR [--head DIR] [--z 1 2 3]
 """
 from __future__ import annotations
@@ -73,8 +77,8 @@ def main() -> None:
     r_axis, a_axis = (np.asarray(a) for a in radar_axes(train.radar))
     captions = CaptionsConfig()
 
-    def bin_of(o):
-        return np.abs(r_axis - o.range_m).argmin(), np.abs(a_axis - o.azimuth_deg).argmin()
+    def bin_of(range_m, azimuth_deg):
+        return np.abs(r_axis - range_m).argmin(), np.abs(a_axis - azimuth_deg).argmin()
 
     for split in ("val", "test"):
         frames = [r for r in records if r["split"] == split]
@@ -86,8 +90,7 @@ def main() -> None:
             for i, rec in enumerate(frames):
                 shown = [{"class": o["class"], "score": 1.0, "range_m": o["range_m"],
                           "azimuth_deg": o["azimuth_deg"]} for o in rec["objects"]
-                         if peak[i, np.abs(r_axis - o["range_m"]).argmin(),
-                                 np.abs(a_axis - o["azimuth_deg"]).argmin()] >= zmin]
+                         if peak[i][bin_of(o["range_m"], o["azimuth_deg"])] >= zmin]
                 pred.append(parse.parse(caption_text(shown, 0.5, captions), "json",
                                         captions.top_k).objects)
             stats = metrics.frame_stats(gt, pred)
@@ -116,7 +119,7 @@ def main() -> None:
             group = ("found" if same and max(same) >= threshold else
                      "right class, below threshold" if same else
                      "wrong class" if near else "no detection near")
-            z = float(peak[i][bin_of(o)])
+            z = float(peak[i][bin_of(o.range_m, o.azimuth_deg)])
             groups[group].append((z, int((maxima > z + 1e-6).sum()) + 1, o.range_m))
     total = sum(len(v) for v in groups.values())
     for group, rows in groups.items():

@@ -130,15 +130,18 @@ def breakdown(gt: list, pred: list, near_m: float, near_deg: float) -> dict:
 
 
 def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float,
-                   near_deg: float, threshold_by: str) -> dict:
-    """The val error breakdown and threshold sweep of one detect_predict output `pout`."""
+                   near_deg: float, threshold_by: str,
+                   class_thresholds: dict | None = None) -> dict:
+    """The val error breakdown and threshold sweep of one detect_predict output `pout` (the
+    breakdown at its thresholds, shared and per class; the sweeps with one shared threshold)."""
     import math
 
     from stages.captioning import parse
     from stages.captioning.vocab import class_word
     from stages.common.frames import read_frames
     from stages.common.jsonl import read_jsonl
-    from stages.detect_predict import THRESHOLDS, _gt_objects, caption_scores, choose_threshold
+    from stages.detect_predict import (THRESHOLDS, _gt_objects, caption_scores,
+                                       choose_threshold, written)
     from stages.detection.head import caption_text, suppress
     from stages.detection.metrics import evaluate
 
@@ -154,21 +157,23 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
         return [parse.parse(caption_text(d, t, captions), "json", captions.top_k).objects
                 for d in dets]
 
-    pred = objects(threshold)
-    if [caption_text(d, threshold, captions) for d in dets] != \
+    kept = [written(d, threshold, class_thresholds) for d in dets]
+    pred = [parse.parse(caption_text(d, 0.0, captions), "json", captions.top_k).objects
+            for d in kept]
+    if [caption_text(d, 0.0, captions) for d in kept] != \
             [texts[f["frame_id"]]["text"] for f in frames]:
-        raise AssertionError("the boxes at the chosen threshold do not give detect_predict's "
+        raise AssertionError("the boxes at the chosen thresholds do not give detect_predict's "
                              "captions (min_box_score above a threshold?)")
     out = breakdown(gt, pred, near_m, near_deg)
-    summary = caption_scores(frames, dets, threshold, captions, gt)
+    summary = caption_scores(frames, dets, threshold, captions, gt, class_thresholds)
     for key in ("range_mae", "azimuth_mae"):     # the same pairs as the caption metric
         if out[key] is not None and not math.isclose(out[key], summary[key], abs_tol=2e-3):
             raise AssertionError(f"pair breakdown {key} {out[key]} != caption metric "
                                  f"{summary[key]}")
     # every detection above the threshold in the captions' FOV, not only the top-k
     fov = [[parse.ParsedObject(class_word(d["class"]), d["range_m"], d["azimuth_deg"])
-            for d in ds if d["score"] >= threshold and d["range_m"] <= captions.max_range_m
-            and abs(d["azimuth_deg"]) <= captions.max_abs_azimuth_deg] for ds in dets]
+            for d in ds if d["range_m"] <= captions.max_range_m
+            and abs(d["azimuth_deg"]) <= captions.max_abs_azimuth_deg] for ds in kept]
     found = [x for g, f in zip(gt, fov) for x in _near(g, f, near_m, near_deg)]
 
     def xy(o):
@@ -203,10 +208,11 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
     for w in sorted({f["weather"] for f in frames}):
         sel = [i for i, f in enumerate(frames) if f["weather"] == w]
         m = caption_scores([frames[i] for i in sel], [dets[i] for i in sel], threshold,
-                           captions, [gt[i] for i in sel])
+                           captions, [gt[i] for i in sel], class_thresholds)
         b = breakdown([gt[i] for i in sel], [pred[i] for i in sel], near_m, near_deg)
         per_weather[w] = {"sequences": len({frames[i]["seq"] for i in sel}),
-                          "f1": round(m["f1"] or 0, 4), "range_mae": b["range_mae"],
+                          "f1": round(m["f1"] or 0, 4), "near_f1": round(m["near_f1"], 4),
+                          "range_mae": b["range_mae"],
                           "azimuth_mae": b["azimuth_mae"], "near_share": b["near_share"],
                           "pairs": b["n"]}
     return {"val_pairs": out, "near_gate": [near_m, near_deg], "val_nms": nms,
@@ -288,7 +294,8 @@ def main() -> None:
             history = json.loads((scratch / "checkpoint.json").read_text())["history"]
             diag = val_diagnostic(arts["ingest"], pout, pred["score_threshold"],
                                   CaptionsConfig(), args.near_m, args.near_deg,
-                                  DetectPredictConfig(**pbase).threshold_by)
+                                  DetectPredictConfig(**pbase).threshold_by,
+                                  pred["class_thresholds"])
         speeds = [h["steps_per_s"] for h in history if "steps_per_s" in h]
         row = {"config": {**base, **extra}, "predict": pbase, "synthetic": args.synthetic,
                "seconds": round(seconds, 1), "predict_seconds": round(predict_s, 1),

@@ -41,7 +41,6 @@ def _near(o, r, a):
 
 def _auc(score, label) -> float:
     """ROC AUC of `score` for the boolean `label` (rank statistic; nan without both kinds)."""
-    import numpy as np
     from scipy.stats import rankdata
 
     n1, n0 = int(label.sum()), int((~label).sum())
@@ -173,6 +172,7 @@ def main() -> None:
     if args.boxes:
         pred = load("detect_predict")
         t = pred.manifest["outputs"]["score_threshold"]
+        own = pred.manifest["outputs"].get("class_thresholds", {})
         boxes = {r["frame_id"]: r["boxes"] for _, r in read_jsonl(pred.path / "boxes.jsonl")}
         counts = collections.defaultdict(collections.Counter)
         for f, g in zip(frames["val"], gt):
@@ -180,13 +180,14 @@ def main() -> None:
                 near = [d for d in boxes[f["frame_id"]]
                         if abs(d["range_m"] - o.range_m) <= GATE_M
                         and abs(d["azimuth_deg"] - o.azimuth_deg) <= GATE_DEG]
-                kind = ("found" if any(class_word(d["class"]) == o.cls and d["score"] >= t
-                                       for d in near)
-                        else "another class" if any(d["score"] >= t for d in near)
+                above = [d for d in near if d["score"] >= own.get(d["class"], t)]
+                kind = ("found" if any(class_word(d["class"]) == o.cls for d in above)
+                        else "another class" if above
                         else "below threshold" if near else "no query near")
                 counts[o.cls][kind] += 1
                 counts["all"][kind] += 1
-        print(f"the head's val boxes, threshold {t}:")
+        print(f"the head's val boxes, threshold {t}"
+              + (f", per class {own}" if own else "") + ":")
         for cls, c in counts.items():
             n = sum(c.values())
             print(f"{cls:18s} n {n:4d}  " + "  ".join(f"{k} {v / n:.2f}" for k, v in sorted(c.items())))

@@ -100,7 +100,8 @@ def main() -> None:
 
     if args.head is None:
         return
-    threshold = json.loads((args.head / "config.json").read_text())["score_threshold"]
+    saved = json.loads((args.head / "config.json").read_text())
+    threshold, own = saved["score_threshold"], saved.get("class_thresholds", {})
     boxes = {r["frame_id"]: r["boxes"] for r in
              map(json.loads, (args.head / "boxes.jsonl").read_text().splitlines())}
     frames = [r for r in records if r["split"] == "val" and r["frame_id"] in boxes]
@@ -115,8 +116,8 @@ def main() -> None:
             near = [b for b in boxes[rec["frame_id"]]
                     if abs(b["range_m"] - o.range_m) <= NEAR_RANGE_M
                     and abs(b["azimuth_deg"] - o.azimuth_deg) <= NEAR_AZIMUTH_DEG]
-            same = [b["score"] for b in near if class_word(b["class"]) == o.cls]
-            group = ("found" if same and max(same) >= threshold else
+            same = [b for b in near if class_word(b["class"]) == o.cls]
+            group = ("found" if any(b["score"] >= own.get(b["class"], threshold) for b in same) else
                      "right class, below threshold" if same else
                      "wrong class" if near else "no detection near")
             z = float(peak[i][bin_of(o.range_m, o.azimuth_deg)])

@@ -15,6 +15,9 @@ class DetectPredictConfig(Section):
     # near_f1 = the caption F1 counting only objects written within the near-pair gate of a GT
     # object (a detector's F1 at a centre distance); caption_f1 = the caption F1 (decision 0223)
     threshold_by: Literal["near_f1", "caption_f1"] = "near_f1"
+    # N: a class with at least N val caption objects gets its own threshold, by the same
+    # criterion from the shared one (decision 0225); null: one threshold for every class
+    class_threshold_min_objects: int | None = Field(None, ge=1, le=100_000)
     min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
     # Drop a detection within this BEV distance (m) of a higher-scoring one of its class,
     # before the captions, boxes and AP (duplicates; decision 0194); null: keep them all
@@ -25,5 +28,6 @@ class DetectPredictConfig(Section):
 class DetectPredictOutputs(Outputs):
     format: str = "json"
     score_threshold: float
+    class_thresholds: dict[str, float] = {}  # K-RADAR class -> its own threshold (0225)
     n_frames: dict[str, int]           # split -> frames predicted (masked ones included)
     metrics: dict[str, float | None]   # val figures the threshold was chosen on, align's probes

@@ -5,7 +5,9 @@ edit reruns it, never the head's training (docs/store.md §1.3).
 Selection on val only: the confidence threshold that turns detections into captions is the one
 with the best val near F1 (`threshold_by`; decision 0223): the caption F1 counting a written
 object only when it lies within the near-pair gate of a GT object of its class (unless
-`detect_predict.score_threshold` is set). A detection
+`detect_predict.score_threshold` is set). With `class_threshold_min_objects` = N, each class
+with at least N val caption objects then gets its own threshold, by the same criterion
+(decision 0225). A detection
 within `nms_m` of a higher-scoring one of its class is dropped first (decision 0194). Artifact
 files, for the val and test frames:
 
@@ -14,7 +16,8 @@ files, for the val and test frames:
   like decode's captions;
 * `boxes.jsonl` — {frame_id, split, boxes: [{class, score, x, y, l, w, heading_deg, range_m,
   azimuth_deg}]}, every query above `min_box_score`, for BEV AP;
-* `config.json` — the threshold, the val figures it was chosen on and the head's key.
+* `config.json` — the threshold (and any class thresholds), the val figures they were chosen
+  on and the head's key.
 
 A frame `project` wrote as NaN (decision 0160) gets an empty caption with `no_input` and no
 boxes, so it stays among the scored frames.
@@ -24,6 +27,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from artifacts.view import Artifact
@@ -31,8 +35,8 @@ from schemas.captions import CaptionsConfig
 from schemas.detect import DetectConfig
 from schemas.detect_predict import DetectPredictConfig
 from stages.common.frames import read_frames
-from stages.detection.head import (CONFIG_FILE, HEAD_FILE, Memory, build_head, caption_text,
-                                   check_objects, load_encoder, one_thread, predict,
+from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, Memory, build_head,
+                                   caption_text, check_objects, load_encoder, one_thread, predict,
                                    radar_axes, radar_frame_ids, radar_set, radar_stats,
                                    suppress, trainable)
 from typing import Annotated, TypedDict
@@ -61,16 +65,25 @@ def _gt_objects(frames: list[dict], captions: CaptionsConfig) -> list:
         "json", captions.top_k).objects for f in frames]
 
 
+def written(dets: list[dict], threshold: float,
+            class_thresholds: dict[str, float] | None = None) -> list[dict]:
+    """The detections at or above their class's threshold (`class_thresholds`, by K-RADAR
+    class name), or `threshold` for a class without one."""
+    own = class_thresholds or {}
+    return [d for d in dets if d["score"] >= own.get(d["class"], threshold)]
+
+
 def caption_scores(frames: list[dict], dets: list[list[dict]], threshold: float,
-                   captions: CaptionsConfig, gt: list | None = None) -> dict:
+                   captions: CaptionsConfig, gt: list | None = None,
+                   class_thresholds: dict[str, float] | None = None) -> dict:
     """Caption metrics (F1, range and azimuth MAE on matched objects, ...) of the head's
-    captions at `threshold` against the GT captions of the same frames (`gt`: their parsed
-    objects, when already known)."""
+    captions at `threshold` (and `class_thresholds`) against the GT captions of the same
+    frames (`gt`: their parsed objects, when already known)."""
     from stages.captioning import metrics, parse
 
     gt = _gt_objects(frames, captions) if gt is None else gt
-    pred = [parse.parse(caption_text(d, threshold, captions), "json", captions.top_k).objects
-            for d in dets]
+    pred = [parse.parse(caption_text(written(d, threshold, class_thresholds), 0.0, captions),
+                        "json", captions.top_k).objects for d in dets]
     stats = metrics.frame_stats(gt, pred)
     return {**metrics.summarise(stats), "near_f1": near_f1(stats)}
 
@@ -99,6 +112,31 @@ def choose_threshold(frames, dets, captions: CaptionsConfig,
         if best is None or (m[key] or 0) > (best[1][key] or 0) + 1e-12:
             best = (t, m)
     return best
+
+
+def choose_class_thresholds(frames, dets, captions: CaptionsConfig, threshold: float,
+                            min_objects: int, by: str = "near_f1") -> tuple[dict, dict]:
+    """Own thresholds for the classes with at least `min_objects` val caption objects, by
+    coordinate ascent on the val `by` from the shared `threshold` (two passes, most frequent
+    class first; a class moves only on a strict gain, so a tie keeps the shared threshold),
+    and the val caption figures at them. A rare class keeps the shared threshold: a
+    threshold fitted to a handful of val objects would fit their noise."""
+    from stages.captioning.vocab import class_word
+
+    key = {"near_f1": "near_f1", "caption_f1": "f1"}[by]
+    gt = _gt_objects(frames, captions)
+    counts = Counter(o.cls for objs in gt for o in objs)
+    own = [c for c in sorted(CLASSES, key=lambda c: -counts[class_word(c)])
+           if counts[class_word(c)] >= min_objects]
+    chosen: dict[str, float] = {}
+    best = caption_scores(frames, dets, threshold, captions, gt)
+    for _ in range(2):
+        for c in own:
+            for t in THRESHOLDS:
+                m = caption_scores(frames, dets, threshold, captions, gt, {**chosen, c: t})
+                if (m[key] or 0) > (best[key] or 0) + 1e-12:
+                    chosen, best = {**chosen, c: t}, m
+    return chosen, best
 
 
 def load_head(detect: Artifact, align: Artifact, radar):
@@ -163,6 +201,11 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
     else:
         threshold = cfg.score_threshold
         val_caption = caption_scores(val_frames, results["val"], threshold, captions)
+    own = {}
+    if cfg.class_threshold_min_objects is not None:
+        own, val_caption = choose_class_thresholds(val_frames, results["val"], captions,
+                                                   threshold, cfg.class_threshold_min_objects,
+                                                   cfg.threshold_by)
     val_ap = evaluate([f["objects"] for f in val_frames], results["val"],
                       [f["weather"] for f in val_frames], [f["seq"] for f in val_frames])
 
@@ -170,7 +213,7 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
     for split, dets in results.items():
         for fid, d in zip(ids[split], dets):
             rows.append({"frame_id": fid, "split": split,
-                         "text": caption_text(d, threshold, captions)})
+                         "text": caption_text(written(d, threshold, own), 0.0, captions)})
             box_rows.append({"frame_id": fid, "split": split,
                              "boxes": [b for b in d if b["score"] >= cfg.min_box_score]})
     for split in SPLITS:
@@ -192,6 +235,7 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
                **{f"val_ap_{k}": v for k, v in val_ap["overall"].items()},
                **{k: align_metrics.get(k) for k in PROBES}}
     write_json_atomic(out / CONFIG_FILE, {"detect_key": inputs["detect"].key,
-                                          "score_threshold": threshold, "metrics": metrics})
-    return {"format": "json", "score_threshold": threshold,
+                                          "score_threshold": threshold,
+                                          "class_thresholds": own, "metrics": metrics})
+    return {"format": "json", "score_threshold": threshold, "class_thresholds": own,
             "n_frames": {s: len(ids[s]) + len(masked[s]) for s in SPLITS}, "metrics": metrics}

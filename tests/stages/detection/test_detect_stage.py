@@ -136,6 +136,45 @@ def test_the_threshold_counts_objects_where_they_are_by_default():
     assert DetectPredictConfig().threshold_by == "near_f1"
 
 
+def test_a_class_gets_its_own_threshold_only_where_val_gains():
+    """Decision 0225. Both frames: a sure Sedan and an unsure Bus or Truck where the GT ones
+    are, and an unsure Sedan 30+ m from any object. One threshold must keep or drop the unsure
+    pair together (near F1 0.8 at 0.30 and below); a Sedan threshold of 0.35 drops the stray
+    Sedan alone (1.0). The Truck keeps the shared threshold (raising it only loses), and with
+    fewer val objects of a class than the minimum no class gets its own."""
+    def obj(cls, range_m, score=None):
+        return {"class": cls, "range_m": range_m, "azimuth_deg": 0.0,
+                **({} if score is None else {"score": score})}
+
+    frames = [{"objects": [obj("Sedan", 20.0), obj("Bus or Truck", 40.0)]},
+              {"objects": [obj("Sedan", 30.0), obj("Bus or Truck", 50.0)]}]
+    dets = [[obj("Sedan", 20.0, 0.9), obj("Bus or Truck", 40.0, 0.3), obj("Sedan", 70.0, 0.3)],
+            [obj("Sedan", 30.0, 0.9), obj("Bus or Truck", 50.0, 0.3), obj("Sedan", 5.0, 0.3)]]
+    caps = CaptionsConfig(top_k=4)
+    shared, m_shared = detect_predict.choose_threshold(frames, dets, caps)
+    assert shared == 0.05 and m_shared["near_f1"] == pytest.approx(0.8)
+    own, m_own = detect_predict.choose_class_thresholds(frames, dets, caps, shared, 2)
+    assert own == {"Sedan": 0.35} and m_own["near_f1"] == pytest.approx(1.0)
+    assert m_own["precision"] == 1.0 and m_own["recall"] == 1.0
+    assert detect_predict.choose_class_thresholds(frames, dets, caps, shared, 3)[0] == {}
+    assert DetectPredictConfig().class_threshold_min_objects is None
+
+
+def test_class_thresholds_write_the_captions(detect_small, tmp_path):
+    cfg = DetectConfig(epochs=1, **SMALL)
+    _, predicted, pout = _train_and_predict(
+        cfg, detect_small, tmp_path, "own",
+        DetectPredictConfig(class_threshold_min_objects=1, min_box_score=0.0))
+    saved = json.loads((pout / "config.json").read_text())
+    own, shared = saved["class_thresholds"], saved["score_threshold"]
+    assert own == predicted["class_thresholds"] and shared == predicted["score_threshold"]
+    caps = CaptionsConfig()
+    for text, boxes in zip(_rows(pout / "predictions.jsonl"), _rows(pout / "boxes.jsonl")):
+        kept = detect_predict.written(boxes["boxes"], shared, own)
+        assert text["text"] == caption_text(kept, 0.0, caps)
+        assert all(b["score"] >= own.get(b["class"], shared) for b in kept)
+
+
 def test_killed_training_resumes_exactly(detect_small, tmp_path, monkeypatch):
     cfg = DetectConfig(epochs=3, checkpoint_every=2, **SMALL)
     out, scratch = _dirs(tmp_path, "whole")

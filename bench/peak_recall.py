@@ -60,8 +60,9 @@ def main() -> None:
     from stages.common.frames import read_frames
     from stages.common.jsonl import read_jsonl
     from stages.detect_predict import _gt_objects
-    from stages.detection.head import radar_axes, radar_frame_ids, radar_set, radar_stats
-    from stages.nn.detr_head import _less_row_median, row_stats
+    from stages.detection.head import (power_stats, radar_axes, radar_frame_ids, radar_set,
+                                       radar_stats)
+    from stages.nn.detr_head import _less_row_median, frame_power, row_stats
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", type=Path, required=True)
@@ -81,7 +82,8 @@ def main() -> None:
 
     def power(split):
         radar = radar_set(project.path, [f["frame_id"] for f in frames[split]], stats)
-        return torch.stack([radar[i][0] for i in range(len(radar))]), radar_axes(radar)
+        x = torch.stack([radar[i] for i in range(len(radar))])
+        return frame_power(x, power_stats(stats))[:, 0], radar_axes(radar)
 
     def object_z(z, o):    # the strongest z-score of the 3 x 3 bins at a caption object
         ri, ai = int(np.abs(rax - o.range_m).argmin()), int(np.abs(aax - o.azimuth_deg).argmin())

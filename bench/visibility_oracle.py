@@ -33,11 +33,14 @@ def peak_z(project, align, frame_ids: list[str], mean, sd):
     """(N, h, w) the frames' 3 x 3 maximum of row z, and (N, h, w) whether a bin is a maximum."""
     import torch
 
-    from stages.detection.head import Memory, radar_set, radar_stats
+    from stages.detection.head import Memory, power_stats, radar_set, radar_stats
+    from stages.nn.detr_head import frame_power
 
-    mem = Memory(radar_set(project.path, frame_ids, radar_stats(align.path)), None, "map", 64,
-                 False, "oracle", "none")
-    z = ((mem.radar_channel(0) - mean[:, None]) / sd[:, None]).float()
+    stats = radar_stats(align.path)
+    mem = Memory(radar_set(project.path, frame_ids, stats), None, "map", 64, False, "oracle",
+                 "none")
+    power = mem.radar_power(lambda x: frame_power(x, power_stats(stats)))
+    z = ((power - mean[:, None]) / sd[:, None]).float()
     peak = torch.nn.functional.max_pool2d(z[:, None], 3, 1, 1)[:, 0]
     return peak, z == peak
 
@@ -52,9 +55,9 @@ def main() -> None:
     from stages.captioning.vocab import class_word
     from stages.common.frames import read_frames
     from stages.detect_predict import _gt_objects
-    from stages.detection.head import (Memory, caption_text, radar_axes, radar_frame_ids,
-                                       radar_set, radar_stats)
-    from stages.nn.detr_head import row_stats
+    from stages.detection.head import (Memory, caption_text, power_stats, radar_axes,
+                                       radar_frame_ids, radar_set, radar_stats)
+    from stages.nn.detr_head import frame_power, row_stats
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", type=Path, required=True)
@@ -70,10 +73,11 @@ def main() -> None:
     ingest, project, align = latest("ingest"), latest("project"), latest("align")
     available = radar_frame_ids(project)
     records = [r for r in read_frames(ingest) if r["frame_id"] in available]
+    stats = radar_stats(align.path)
     train = Memory(radar_set(project.path, [r["frame_id"] for r in records
-                                            if r["split"] == "train"], radar_stats(align.path)),
+                                            if r["split"] == "train"], stats),
                    None, "map", 64, False, "train", "none")
-    mean, sd = row_stats(train.radar_channel(0))
+    mean, sd = row_stats(train.radar_power(lambda x: frame_power(x, power_stats(stats))))
     r_axis, a_axis = (np.asarray(a) for a in radar_axes(train.radar))
     captions = CaptionsConfig()
 

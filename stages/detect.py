@@ -31,9 +31,9 @@ from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
                                    build_head, check_objects, encode_target, load_encoder,
-                                   one_thread, radar_axes, radar_frame_ids, radar_set,
-                                   radar_stats, target_objects, trainable, trains_dense,
-                                   visible_targets)
+                                   one_thread, power_stats, radar_axes, radar_frame_ids,
+                                   radar_set, radar_stats, target_objects, trainable,
+                                   trains_dense, visible_targets)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -149,7 +149,7 @@ def train(job: dict, memories: Mapping[str, Memory] | None = None) -> None:
 def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     import torch
 
-    from stages.nn.detr_head import SetCriterion, row_stats
+    from stages.nn.detr_head import SetCriterion, frame_power, row_stats
     from stages.training import ddp, optim
     from stages.training.checkpoint import save_checkpoint, training_state
     from stages.training.job import job_digest, rank_batches, resume, step_plan
@@ -163,10 +163,15 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     train_mem, val_mem = memories["train"], memories["val"]
     encoder = train_mem.encoder
     seed_everything(cfg.seed)           # after loading the encoder (its build draws numbers)
+    power_spec = power_stats(job["stats"])
+
+    def power_of(x):                # the frames' power map, as the head finds peaks in it
+        return frame_power(x, power_spec)
+
     head = build_head(cfg, encoder, tuple(train_mem.radar.frame_shape[1:]),
-                      radar_axes(train_mem.radar))
+                      radar_axes(train_mem.radar), power_spec)
     if cfg.proposals == "peaks":
-        head.set_row_stats(train_mem.radar_channel(0))
+        head.set_row_stats(train_mem.radar_power(power_of))
     model = trainable(cfg, encoder, head)
     for p in encoder.parameters():
         p.requires_grad_(cfg.finetune_encoder)
@@ -187,7 +192,7 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
     hidden: dict[str, int] = {}
     if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
-        power = {s: mem.radar_channel(0) for s, mem in memories.items()}
+        power = {s: mem.radar_power(power_of) for s, mem in memories.items()}
         axes, stats = radar_axes(train_mem.radar), row_stats(power["train"])
         for s, p in power.items():
             z = (p - stats[0][:, None]) / stats[1][:, None]
@@ -284,7 +289,7 @@ def _run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path,
           f"({meta['step']} steps)", file=sys.stderr)
 
     head = build_head(cfg, encoder, tuple(mems["val"].radar.frame_shape[1:]),
-                      radar_axes(mems["val"].radar))
+                      radar_axes(mems["val"].radar), power_stats(job["stats"]))
     model = trainable(cfg, encoder, head)
     model.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("best.")})
     save_tensors_atomic(out / HEAD_FILE, dict(model.state_dict()))

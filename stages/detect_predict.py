@@ -36,9 +36,9 @@ from schemas.detect import DetectConfig
 from schemas.detect_predict import DetectPredictConfig
 from stages.common.frames import read_frames
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, Memory, build_head,
-                                   caption_text, check_objects, load_encoder, one_thread, predict,
-                                   radar_axes, radar_frame_ids, radar_set, radar_stats,
-                                   suppress, trainable)
+                                   caption_text, check_objects, load_encoder, one_thread,
+                                   power_stats, predict, radar_axes, radar_frame_ids, radar_set,
+                                   radar_stats, suppress, trainable)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -150,7 +150,8 @@ def load_head(detect: Artifact, align: Artifact, radar):
                          f"{saved['align_key'][:12]}, not on this run's {align.key[:12]}")
     cfg = DetectConfig.model_validate(saved["detect"])
     encoder = load_encoder(align.path)
-    head = build_head(cfg, encoder, tuple(radar.frame_shape[1:]), radar_axes(radar))
+    head = build_head(cfg, encoder, tuple(radar.frame_shape[1:]), radar_axes(radar),
+                      power_stats(radar_stats(align.path)))
     trainable(cfg, encoder, head).load_state_dict(load_file(str(detect.file(HEAD_FILE))))
     return encoder, head, cfg
 

@@ -153,9 +153,11 @@ def trains_dense(cfg) -> bool:
     return cfg.proposals == "cells" or cfg.dense_loss
 
 
-def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
+def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple,
+               power: tuple | None = None):
     """A fresh `DetrHead` for `cfg` (a DetectConfig) over `encoder`'s memory at `input_shape`,
-    whose bins have coordinates `axes` = (range_m, azimuth_deg) (`radar_axes`)."""
+    whose bins have coordinates `axes` = (range_m, azimuth_deg) (`radar_axes`); `power`: the
+    input's `power_stats`."""
     import torch
 
     from stages.nn.detr_head import DetrHead
@@ -183,7 +185,7 @@ def build_head(cfg, encoder, input_shape: tuple[int, int], axes: tuple):
                     layers=cfg.layers, heads=cfg.heads, ffn=cfg.ffn, dropout=cfg.dropout,
                     local=local, window=cfg.window, proposals=cfg.proposals,
                     peak_score=cfg.peak_score, dense=trains_dense(cfg),
-                    peak_floor=cfg.peak_floor)
+                    peak_floor=cfg.peak_floor, power_stats=power)
 
 
 def trainable(cfg, encoder, head):
@@ -204,6 +206,23 @@ def radar_stats(align_dir: Path) -> dict:
 
     align_cfg = json.loads((Path(align_dir) / "config.json").read_text())
     return {"channel": align_cfg["channels"], **align_cfg["stats"]}
+
+
+def power_stats(stats: dict):
+    """(mean, std) tensors of the per-Doppler power channels (`power_db_dNN`, the leading
+    ones) as the frames were standardised with, which `frame_power` sums the Doppler bins by;
+    None for any other input, whose channel 0 is its power (`power_db` of the 5-channel one)."""
+    import torch
+
+    names = list(stats["channel"])
+    k = 0
+    while k < len(names) and names[k].startswith("power_db_d"):
+        k += 1
+    if not k:
+        return None
+    std = torch.tensor(stats["std"][:k], dtype=torch.float32)
+    return (torch.tensor(stats["mean"][:k], dtype=torch.float32),
+            torch.where(std > 1e-12, std, torch.ones_like(std)))   # as RadarFrames divides
 
 
 def radar_set(project_dir: Path, frame_ids: list[str], stats: dict):
@@ -245,17 +264,25 @@ class Memory:
             self._cache = cached_memory(self.encoder, self.radar, self.features,
                                         self.batch_size, self.label, self.local)
 
-    def radar_channel(self, channel: int):
-        """(N, h, w): one channel of every frame's radar input (channel 0: the compensated
-        power), from the feature cache when it holds the frame (`local: input`), else read
-        afresh."""
+    def radar_power(self, power, chunk: int = 256):
+        """(N, h, w): `power` ((B, C, h, w) standardised frames -> (B, 1, h, w), such as
+        `frame_power`) of every frame's radar input, from the feature cache when it holds the
+        frames (`local: input`), else read afresh; `chunk` frames at a time."""
         import torch
 
+        h, w = self.radar.frame_shape[1:]
         if self.frozen and self.local == "input":
             self.prepare()
-            h, w = self.radar.frame_shape[1:]
-            return self._cache[-1][:, :, channel].reshape(-1, h, w)
-        return torch.stack([self.radar[i][channel] for i in range(len(self.radar))])
+            cells = self._cache[-1]                                   # (N, h·w, C)
+
+            def frames(lo, hi):
+                return cells[lo:hi].transpose(1, 2).reshape(hi - lo, cells.shape[2], h, w)
+        else:
+            def frames(lo, hi):
+                return torch.stack([self.radar[i] for i in range(lo, hi)])
+        n = len(self.radar)
+        parts = [power(frames(lo, min(lo + chunk, n)))[:, 0] for lo in range(0, n, chunk)]
+        return torch.cat(parts) if parts else torch.zeros(0, h, w)
 
     def __call__(self, idx: list[int]) -> list:
         import torch

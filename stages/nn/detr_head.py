@@ -47,6 +47,21 @@ def _less_row_median(power: Tensor) -> Tensor:
     return power - power.median(dim=-1, keepdim=True).values
 
 
+def frame_power(x: Tensor, power_stats: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """(B, 1, h, w) the power map peaks are found in, from standardised radar frames `x`
+    (B, C, h, w). `power_stats` None: channel 0 is the total compensated power (the 5-channel
+    input's `power_db`). Else (mean, std) of the per-Doppler power channels (dB), the first
+    len(mean) channels: their total, 10 log10 sum_d 10^(P_d / 10), as `power_db` sums over
+    Doppler; a single Doppler bin would show only the objects moving at its speed."""
+    if power_stats is None:
+        return x[:, :1]
+    mean, std = power_stats
+    k = mean.shape[0]
+    db = x[:, :k] * std[:, None, None] + mean[:, None, None]
+    scale = math.log(10) / 10
+    return torch.logsumexp(db * scale, dim=1, keepdim=True) / scale
+
+
 def row_stats(power: Tensor) -> Tensor:
     """(2, h): the mean and standard deviation of each range row of `power` (N, h, w) over its
     frames and azimuth bins: the level a peak's row z-score is measured from."""
@@ -66,7 +81,8 @@ class DetrHead(nn.Module):
                  ffn: int = 256, dropout: float = 0.0,
                  local: tuple[int, tuple[int, int], Tensor] | None = None,
                  window: int = 3, proposals: str = "cells", peak_score: bool = False,
-                 dense: bool = True, peak_floor: str = "train") -> None:
+                 dense: bool = True, peak_floor: str = "train",
+                 power_stats: tuple[Tensor, Tensor] | None = None) -> None:
         """`cell_refs` (sum(level_cells), 2): each memory cell's centre as normalised
         (range/R, azimuth/A); `azimuth_scale_deg` = A, so that a reference's x/R, y/R are
         range/R · cos, sin(azimuth) (x and y share the range's scale R).
@@ -78,8 +94,9 @@ class DetrHead(nn.Module):
 
         `proposals`: where the queries start. `cells` = the memory cells the dense read-out
         finds most object-like; `peaks` = the `n_queries` strongest local maxima (3 × 3) of
-        the local map's first channel (with `local` = the radar frame: the compensated power),
-        each at its bin's centre, after standardising each range row by its train mean and
+        the local map's power (with `local` = the radar frame: its compensated power, channel 0
+        or, with `power_stats`, the per-Doppler channels summed: `frame_power`), each at its
+        bin's centre, after standardising each range row by its train mean and
         spread (`set_row_stats`): R⁴ compensation lifts the far noise floor, so raw power
         ranks far noise above near objects; per row it is a CFAR's test (decision 0219).
         `peak_floor`: the level each row is measured from. `train` = the train frames' row
@@ -141,6 +158,9 @@ class DetrHead(nn.Module):
             self.local_proj = nn.Sequential(nn.Linear(channels * window * window, d_model),
                                             nn.ReLU(), nn.Linear(d_model, d_model))
             self.register_buffer("local_refs", centres.float().clone(), persistent=False)
+            if proposals == "peaks" and power_stats is not None:   # per-Doppler input
+                self.register_buffer("power_mean", power_stats[0].float().clone())
+                self.register_buffer("power_std", power_stats[1].float().clone())
             if proposals == "peaks":     # saved with the head: the train statistics it used
                 self.register_buffer("row_stats", torch.stack([torch.zeros(h), torch.ones(h)]))
                 if peak_floor == "both":     # and those of the frame-floor residual
@@ -162,10 +182,17 @@ class DetrHead(nn.Module):
         b, c, q, k = patch.shape
         return self.local_proj(patch.permute(0, 2, 1, 3).reshape(b, q, c * k))
 
+    def frame_power(self, fmap: Tensor) -> Tensor:
+        """(B, 1, h, w): the power map of the radar frames `fmap` (B, C, h, w) that the
+        peaks are found in (`frame_power`)."""
+        if not hasattr(self, "power_mean"):
+            return frame_power(fmap)
+        return frame_power(fmap, (self.power_mean, self.power_std))
+
     def set_row_stats(self, power: Tensor) -> None:
         """The per-range-row mean and standard deviation of `power` (N, h, w): the train
-        frames' first local channel (less each frame's row median for the frame floor),
-        which `peak_refs` standardises by."""
+        frames' `frame_power` (less each frame's row median for the frame floor), which
+        `peak_refs` standardises by."""
         power = power.detach().float()
         if self.peak_floor == "both":
             self.frame_row_stats.copy_(row_stats(_less_row_median(power)))
@@ -182,11 +209,12 @@ class DetrHead(nn.Module):
 
     def peak_refs(self, fmap: Tensor, with_score: bool = False):
         """(B, Q, 2) normalised (range, azimuth) of the `n_queries` strongest 3 × 3 local
-        maxima of `fmap`'s first channel, each range row standardised by `row_stats`
+        maxima of `fmap`'s power (`frame_power`), each range row standardised by `row_stats`
         (from the frame's row median with `peak_floor="frame"`),
         strongest first (a map with fewer maxima offers its strongest other bins after
         them)."""
-        power = self._standardised(fmap[:, :1].detach())
+        raw = self.frame_power(fmap.detach())
+        power = self._standardised(raw)
         is_peak = power == F.max_pool2d(power, 3, stride=1, padding=1)
         # maxima first, by power; then every other bin, by power (finite: below any maximum)
         lowest = power.amin(dim=(2, 3), keepdim=True)
@@ -200,7 +228,7 @@ class DetrHead(nn.Module):
         z = power.flatten(1).gather(1, pick)     # and the standardised power of each: (B, Q)
         if self.peak_floor == "both":            # (B, Q, 2): from the train and frame floors
             mean, std = self.frame_row_stats[0][:, None], self.frame_row_stats[1][:, None]
-            zf = (_less_row_median(fmap[:, :1].detach()) - mean) / std
+            zf = (_less_row_median(raw) - mean) / std
             return self.local_refs[pick], torch.stack([z, zf.flatten(1).gather(1, pick)], -1)
         return self.local_refs[pick], z.unsqueeze(-1)
 

@@ -255,6 +255,7 @@ def test_the_visibility_gate_reads_the_same_power_with_any_local_map(detect_smal
     """`detect.target_min_z` (decision 0221) measures objects on the radar frame: from the
     feature cache with `local: input`, read afresh otherwise (the paper profile's layer1)."""
     from stages.detection.head import load_encoder
+    from stages.nn.detr_head import frame_power
 
     encoder = load_encoder(detect_small["align"].path)
     power = {}
@@ -262,6 +263,6 @@ def test_the_visibility_gate_reads_the_same_power_with_any_local_map(detect_smal
         cfg = DetectConfig(local=local, proposals="peaks" if local == "input" else "cells",
                            **SMALL)
         job = detect.plan(cfg, detect_small, tmp_path, CaptionsConfig())
-        power[local] = detect.job_memories(job, encoder)["train"].radar_channel(0)
+        power[local] = detect.job_memories(job, encoder)["train"].radar_power(frame_power)
     assert power["input"].shape[0] == 24 and power["input"].dim() == 3
     assert torch.allclose(power["input"], power["stem"])

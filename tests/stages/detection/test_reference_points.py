@@ -150,6 +150,39 @@ def test_peak_proposals_start_the_queries_on_the_strongest_local_maxima():
                  SCALES["azimuth_deg"], proposals="peaks")
 
 
+def test_per_doppler_peaks_sum_every_doppler_bin():
+    """The per-Doppler input (66ch) has no total-power channel: `frame_power` sums the Doppler
+    bins' linear power back into dB (as the 5-channel `power_db` does), so an object moving at
+    any speed makes a peak, not only one in the first Doppler bin."""
+    from stages.detection.head import power_stats
+    from stages.nn.detr_head import frame_power
+
+    g = torch.Generator().manual_seed(0)
+    db = torch.randn(2, 4, 64, 27, generator=g) * 3 - 20           # 4 Doppler bins, dB
+    names = [f"power_db_d{d:02d}" for d in range(4)] + ["range_m", "azimuth_deg"]
+    mean, std = [-20.0, -19.0, -21.0, -20.5, 40.0, 0.0], [3.0, 2.5, 3.5, 0.0, 23.0, 30.0]
+    spec = power_stats({"channel": names, "mean": mean, "std": std})
+    assert torch.equal(spec[0], torch.tensor(mean[:4])) and spec[1][3] == 1.0   # 0 sd: centred
+    x = torch.cat([(db - spec[0][:, None, None]) / spec[1][:, None, None],
+                   torch.zeros(2, 2, 64, 27)], 1)
+    want = 10 * torch.log10((10 ** (db / 10)).sum(1, keepdim=True))
+    assert torch.allclose(frame_power(x, spec), want, atol=1e-4)
+    assert torch.equal(frame_power(x), x[:, :1])                # 5ch: channel 0 as it is
+    assert power_stats({"channel": ["power_db", "doppler_mean_mps"], "mean": [0, 0],
+                        "std": [1, 1]}) is None
+    assert power_stats({"channel": ["range_m", "power_db_d00"], "mean": [0, 0],
+                        "std": [1, 1]}) is None                  # leading channels only
+
+    bins = cell_refs([(64, 27)], DEMO_AXES, (64, 27))
+    head = DetrHead([16], [32], 2, cell_refs([(8, 4)], DEMO_AXES, (64, 27)),
+                    SCALES["azimuth_deg"], d_model=16, n_queries=1, layers=1, heads=2, ffn=32,
+                    local=(6, (64, 27), bins), window=3, proposals="peaks", power_stats=spec)
+    frame = x[:1].clone()
+    frame[0, 2, 30, 13] = 30.0                  # an object in Doppler bin 2 only: +105 dB
+    assert torch.equal(head.peak_refs(frame)[0, 0], bins[30 * 27 + 13])
+    assert {"power_mean", "power_std"} <= set(head.state_dict())   # saved with the head
+
+
 def test_peaks_are_ranked_against_their_range_rows_noise():
     """R^4 compensation makes far rows loud: a far noise spike below its row's spread loses to
     a near object well above its quiet row's, once the train row statistics are set."""

@@ -8,6 +8,7 @@ val split decides; the test split is never looked at here.
 
 Usage: python bench/detect.py --store DIR [-s features=map -s epochs=20 ...] [--grid NAME]
        python bench/detect.py --store DIR --val-also 47,107   # a larger val, see below
+       python bench/detect.py --store DIR --hold-out-weather rain   # a fold, see below
        python bench/detect.py --synthetic [--stride 8]   # timing only, no store needed
   --grid features   map / tokens / pyramid at the demo defaults
   --grid epochs     4 / 8 / 16 epochs      (also: lr, width, layers, finetune)
@@ -20,7 +21,10 @@ output stride: its quality figures mean nothing, its wall time is the stage's at
 threshold choice, and every val figure here): val has one sequence of most weathers (three of
 heavy snow since decision 0222), too few to compare head options on one weather. The Stage-1
 encoder was aligned on those sequences, so their figures are optimistic; they serve to compare
-head options, not to report.
+head options, not to report. `--hold-out-weather W` moves every train sequence of weather W:
+a fold whose val holds a weather the head never trained on, as test holds fog and light snow
+(val, by the protocol, holds neither). Its `val_per_weather[W]` is the unseen weather's figure
+(decision 0225: rain, eight train sequences, stands in for light snow).
 
 Each line also gives the training speed (steps/s, mean over the evaluated epochs) and the wall
 seconds of both stages (features, training, prediction, threshold choice, val AP;
@@ -221,6 +225,23 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
             "val_duplicates": round(sum(dup) / max(1, len(dup)), 3), "val_sweep": sweep}
 
 
+def held_out(ingest, weather: str) -> set[int]:
+    """The train sequences of `weather` (`--hold-out-weather`); an error names the weathers
+    train holds when it has none of this one."""
+    from stages.common.frames import read_frames
+
+    by_weather: dict[str, set[int]] = {}
+    for rec in read_frames(ingest):
+        if rec["split"] == "train":
+            by_weather.setdefault(rec["weather"], set()).add(rec["seq"])
+    if weather not in by_weather:
+        raise SystemExit(f"--hold-out-weather {weather}: no train sequence of it; train holds "
+                         f"{', '.join(sorted(by_weather))}")
+    print(f"detect bench: {weather} held out: train sequences "
+          f"{','.join(map(str, sorted(by_weather[weather])))} are val", file=sys.stderr)
+    return by_weather[weather]
+
+
 def move_to_val(seqs: set[int]) -> None:
     """Relabel the train frames of `seqs` as val wherever the head's stages and this bench
     read the frame index (`--val-also`)."""
@@ -264,9 +285,12 @@ def main() -> None:
                     help="near-pair gate, azimuth (deg)")
     ap.add_argument("--val-also", default="",
                     help="comma-separated train sequences the head treats as val")
+    ap.add_argument("--hold-out-weather", default=None, metavar="WEATHER",
+                    help="every train sequence of this weather is val for the head (a fold "
+                         "whose val holds a weather the head never trained on)")
     args = ap.parse_args()
-    if args.val_also:
-        move_to_val({int(x) for x in args.val_also.split(",")})
+    if args.hold_out_weather and args.store is None:
+        ap.error("--hold-out-weather needs --store (the weathers are the store's)")
     base = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.s)}
     pbase = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.p)}
     if args.synthetic:
@@ -276,6 +300,11 @@ def main() -> None:
         ap.error("--store DIR (a store after `pipeline run --until align`) or --synthetic")
     else:
         arts = artifacts(args.store, args.align)
+    moved = {int(x) for x in args.val_also.split(",") if x}
+    if args.hold_out_weather:
+        moved |= held_out(arts["ingest"], args.hold_out_weather)
+    if moved:
+        move_to_val(moved)
     rows = []
     for extra in GRIDS[args.grid] if args.grid else [{}]:
         cfg = DetectConfig(**{**base, **extra})

@@ -19,6 +19,9 @@ class FinetuneConfig(Section):
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)
     lora_dropout: float = Field(0.0, ge=0, lt=1)
+    # which projections of the LM's layers get LoRA: qk = the paper's q_proj, k_proj;
+    # attention = + v_proj, o_proj; all = + the MLP (decision 0227)
+    lora_modules: Literal["qk", "attention", "all"] = "qk"
     # float32: the demo LM (H = 128) trains 0.90x as fast under bf16 autocast (decision 0201);
     # auto: bf16 where the hardware has bf16 units. A bf16/fp16 `vlm.dtype` autocasts regardless.
     precision: Precision = "float32"

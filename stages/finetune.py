@@ -126,7 +126,8 @@ def build_captioner(job: dict, trainable: bool):
                           vlm["hidden_size"])
     if cfg.get("gradient_checkpointing"):
         model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
-    lm = add_lora(model, cfg["lora_r"], cfg["lora_alpha"], cfg["lora_dropout"]) if trainable else model
+    lm = add_lora(model, cfg["lora_r"], cfg["lora_alpha"], cfg["lora_dropout"],
+                  cfg.get("lora_modules", "qk")) if trainable else model
     align_config = json.loads((Path(job["align_dir"]) / "config.json").read_text())
     norm = align_config.get("projector", {}).get("output_norm", "layernorm")
     if cfg["encoder"] == "radar":

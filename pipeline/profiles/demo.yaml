@@ -170,6 +170,7 @@ finetune:
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
+  lora_modules: qk        # the paper's q_proj, k_proj; attention: + v, o; all: + the MLP (0227)
   precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
   encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
   epochs: 4               # chosen on the val caption loss (decision 0213)

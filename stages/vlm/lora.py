@@ -1,26 +1,40 @@
-"""LoRA placement for Stage 2: rank r on q_proj/k_proj of the *language* layers only."""
+"""LoRA placement for Stage 2: rank r on projections of the *language* layers only (the
+paper's q_proj/k_proj by default)."""
 from __future__ import annotations
 
 # peft full-matches a string target against module names. Anchoring on `language_model.layers`
 # keeps the vision tower out even if a future release names its projections q_proj/k_proj.
-TARGET_MODULES = r".*language_model\.layers\.\d+\.self_attn\.(q_proj|k_proj)"
+# qk = the paper's placement: LoRA can change where the LM attends, not what a value carries;
+# attention adds v and o; all adds the MLP (`finetune.lora_modules`).
+TARGETS = {"qk": r"self_attn\.(q_proj|k_proj)",
+           "attention": r"self_attn\.(q_proj|k_proj|v_proj|o_proj)",
+           "all": r"(self_attn\.(q_proj|k_proj|v_proj|o_proj)|mlp\.(gate_proj|up_proj|down_proj))"}
 
 
-def lora_config(r: int = 16, alpha: int | None = None, dropout: float = 0.0):
+def target_modules(modules: str = "qk") -> str:
+    """The peft target regex of a `finetune.lora_modules` value."""
+    if modules not in TARGETS:
+        raise ValueError(f"lora modules must be one of {', '.join(TARGETS)}, not {modules!r}")
+    return r".*language_model\.layers\.\d+\." + TARGETS[modules]
+
+
+def lora_config(r: int = 16, alpha: int | None = None, dropout: float = 0.0,
+                modules: str = "qk"):
     """peft LoraConfig for Stage 2. alpha defaults to 2r (the paper gives r only)."""
     from peft import LoraConfig
 
     return LoraConfig(r=r, lora_alpha=alpha or 2 * r, lora_dropout=dropout, bias="none",
-                      target_modules=TARGET_MODULES)
+                      target_modules=target_modules(modules))
 
 
-def add_lora(model, r: int = 16, alpha: int | None = None, dropout: float = 0.0):
+def add_lora(model, r: int = 16, alpha: int | None = None, dropout: float = 0.0,
+             modules: str = "qk"):
     """Wrap a frozen VLM in a peft model; only the LoRA matrices are trainable."""
     from peft import get_peft_model
 
     for p in model.parameters():
         p.requires_grad_(False)
-    return get_peft_model(model, lora_config(r, alpha, dropout))
+    return get_peft_model(model, lora_config(r, alpha, dropout, modules))
 
 
 def trainable_parameters(model) -> int:

@@ -32,6 +32,28 @@ def test_qwen25_vl_3b_lora_and_projector_counts():
     assert len(trained) == 36 * 2 * 2  # 36 layers x {q, k} x {A, B}
 
 
+@pytest.mark.parametrize("modules, per_layer, params", [
+    ("attention", 4, 7_372_800), ("all", 7, 29_933_568)])
+def test_lora_beyond_q_and_k_stays_in_the_language_layers(modules, per_layer, params):
+    """`finetune.lora_modules` (decision 0227): v and o (and the MLP) join q and k, in the
+    language layers only."""
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    from stages.vlm.configs import qwen25_vl_3b_config
+    from stages.vlm.lora import add_lora, target_modules, trainable_parameters
+
+    with torch.device("meta"):
+        lm = add_lora(Qwen2_5_VLForConditionalGeneration(qwen25_vl_3b_config()), r=16,
+                      modules=modules)
+    trained = {n for n, p in lm.named_parameters() if p.requires_grad}
+    assert len(trained) == 36 * per_layer * 2 and trainable_parameters(lm) == params
+    assert all(".language_model.layers." in n for n in trained)
+    assert any("v_proj" in n for n in trained) and any("o_proj" in n for n in trained)
+    assert any("mlp" in n for n in trained) == (modules == "all")
+    with pytest.raises(ValueError, match="qk, attention, all"):
+        target_modules("everything")
+
+
 def test_tokenizer_splits_digits_and_renders_chat(tiny_vlm):
     from stages.vlm.loading import load_vlm
 

@@ -29,17 +29,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def peak_z(project, align, frame_ids: list[str], mean, sd):
-    """(N, h, w) the frames' 3 x 3 maximum of row z, and (N, h, w) whether a bin is a maximum."""
+def peak_z(project, stats: dict, frame_ids: list[str], mean, sd):
+    """(N, h, w) the frames' 3 x 3 maximum of row z, and (N, h, w) whether a bin is a maximum
+    (`stats`: the radar standardisation, `radar_stats`)."""
     import torch
 
-    from stages.detection.head import Memory, power_stats, radar_set, radar_stats
+    from stages.detection.head import Memory, power_stats, radar_set
     from stages.nn.detr_head import frame_power
 
-    stats = radar_stats(align.path)
+    spec = power_stats(stats)
     mem = Memory(radar_set(project.path, frame_ids, stats), None, "map", 64, False, "oracle",
                  "none")
-    power = mem.radar_power(lambda x: frame_power(x, power_stats(stats)))
+    power = mem.radar_power(lambda x: frame_power(x, spec))
     z = ((power - mean[:, None]) / sd[:, None]).float()
     peak = torch.nn.functional.max_pool2d(z[:, None], 3, 1, 1)[:, 0]
     return peak, z == peak
@@ -74,10 +75,11 @@ def main() -> None:
     available = radar_frame_ids(project)
     records = [r for r in read_frames(ingest) if r["frame_id"] in available]
     stats = radar_stats(align.path)
+    spec = power_stats(stats)
     train = Memory(radar_set(project.path, [r["frame_id"] for r in records
                                             if r["split"] == "train"], stats),
                    None, "map", 64, False, "train", "none")
-    mean, sd = row_stats(train.radar_power(lambda x: frame_power(x, power_stats(stats))))
+    mean, sd = row_stats(train.radar_power(lambda x: frame_power(x, spec)))
     r_axis, a_axis = (np.asarray(a) for a in radar_axes(train.radar))
     captions = CaptionsConfig()
 
@@ -86,7 +88,7 @@ def main() -> None:
 
     for split in ("val", "test"):
         frames = [r for r in records if r["split"] == split]
-        peak, _ = peak_z(project, align, [r["frame_id"] for r in frames], mean, sd)
+        peak, _ = peak_z(project, stats, [r["frame_id"] for r in frames], mean, sd)
         gt = _gt_objects(frames, captions)
         weather = np.array([r["weather"] for r in frames])
         for zmin in args.z:
@@ -97,9 +99,9 @@ def main() -> None:
                          if peak[i][bin_of(o["range_m"], o["azimuth_deg"])] >= zmin]
                 pred.append(parse.parse(caption_text(shown, 0.5, captions), "json",
                                         captions.top_k).objects)
-            stats = metrics.frame_stats(gt, pred)
-            row = {"split": split, "z": zmin, "overall": metrics.summarise(stats),
-                   "per_weather": metrics.by_group(stats, weather)}
+            counts = metrics.frame_stats(gt, pred)
+            row = {"split": split, "z": zmin, "overall": metrics.summarise(counts),
+                   "per_weather": metrics.by_group(counts, weather)}
             print(json.dumps({"oracle": row}))
 
     if args.head is None:
@@ -109,7 +111,7 @@ def main() -> None:
     boxes = {r["frame_id"]: r["boxes"] for r in
              map(json.loads, (args.head / "boxes.jsonl").read_text().splitlines())}
     frames = [r for r in records if r["split"] == "val" and r["frame_id"] in boxes]
-    peak, is_max = peak_z(project, align, [r["frame_id"] for r in frames], mean, sd)
+    peak, is_max = peak_z(project, stats, [r["frame_id"] for r in frames], mean, sd)
     groups = defaultdict(list)
     for i, rec in enumerate(frames):
         maxima = np.sort(peak[i][is_max[i]].numpy())[::-1]

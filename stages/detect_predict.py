@@ -52,6 +52,8 @@ class Inputs(TypedDict):
 
 SPLITS = ("val", "test")
 THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(1, 20))
+# `threshold_by` -> the `caption_scores` figure a threshold is chosen by
+CRITERION = {"near_f1": "near_f1", "caption_f1": "f1"}
 PROBES = ("probe_count_rmse", "probe_count_rmse_mean_baseline", "probe_bus_truck_acc",
           "probe_bus_truck_acc_majority_baseline")
 
@@ -104,7 +106,7 @@ def choose_threshold(frames, dets, captions: CaptionsConfig,
                      by: str = "near_f1") -> tuple[float, dict]:
     """The confidence threshold with the best val `by` (near_f1 | caption_f1; ties: the
     lower threshold), and the val caption figures at it."""
-    key = {"near_f1": "near_f1", "caption_f1": "f1"}[by]
+    key = CRITERION[by]
     gt = _gt_objects(frames, captions)
     best = None
     for t in THRESHOLDS:
@@ -123,7 +125,7 @@ def choose_class_thresholds(frames, dets, captions: CaptionsConfig, threshold: f
     threshold fitted to a handful of val objects would fit their noise."""
     from stages.captioning.vocab import class_word
 
-    key = {"near_f1": "near_f1", "caption_f1": "f1"}[by]
+    key = CRITERION[by]
     gt = _gt_objects(frames, captions)
     counts = Counter(o.cls for objs in gt for o in objs)
     own = [c for c in sorted(CLASSES, key=lambda c: -counts[class_word(c)])

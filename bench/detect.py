@@ -332,6 +332,7 @@ def main() -> None:
                "steps_per_s": round(sum(speeds) / len(speeds), 2) if speeds else None,
                "val_losses": [round(v, 3) for v in res["val_losses"]],
                "best_epoch": res["best_epoch"], "threshold": pred["score_threshold"],
+               "truck_logit_threshold": pred.get("truck_logit_threshold"),
                **{k: (round(v, 4) if isinstance(v, float) else v)
                   for k, v in res["metrics"].items() if k.startswith("val_")},
                **diag}

@@ -18,6 +18,9 @@ class DetectPredictConfig(Section):
     # N: a class with at least N val caption objects gets its own threshold, by the same
     # criterion from the shared one (decision 0225); null: one threshold for every class
     class_threshold_min_objects: int | None = Field(None, ge=1, le=100_000)
+    # Re-decide Sedan vs Bus or Truck by the return's size and strength (`detect`'s classifier,
+    # its logit threshold chosen on val by the same criterion; decision 0228)
+    truck_by_extent: bool = True
     min_box_score: float = Field(0.01, ge=0, le=1)  # boxes.jsonl keeps detections above it
     # Drop a detection within this BEV distance (m) of a higher-scoring one of its class,
     # before the captions, boxes and AP (duplicates; decision 0194); null: keep them all
@@ -29,5 +32,6 @@ class DetectPredictOutputs(Outputs):
     format: str = "json"
     score_threshold: float
     class_thresholds: dict[str, float] = {}  # K-RADAR class -> its own threshold (0225)
+    truck_logit_threshold: float | None = None  # the truck classifier's, None: not used (0228)
     n_frames: dict[str, int]           # split -> frames predicted (masked ones included)
     metrics: dict[str, float | None]   # val figures the threshold was chosen on, align's probes

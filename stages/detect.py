@@ -10,7 +10,8 @@ in the captions' field of view or in K-RADAR's evaluation region.
 It reads the train and val frames only (docs/store.md §1.3), so a test-split edit leaves it
 cached: the val set loss every `eval_every` epochs picks the epoch whose weights are kept.
 Artifact: `head.safetensors` (the head, and the encoder when fine-tuned) and `config.json`
-(the head's config, classes, box scales, memory cells, val-loss history and the best epoch).
+(the head's config, classes, box scales, memory cells, val-loss history and the best epoch, and
+the Sedan-vs-Bus-or-Truck classifier fitted on the train targets' frames: decision 0228).
 
 Crash safety and data parallelism as in `align`: checkpoints in `scratch/` (job digest, step,
 history, best weights), epoch order a function of (seed, epoch); `nproc > 1` runs
@@ -19,6 +20,7 @@ With a frozen encoder its features are computed once per split and kept in memor
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Mapping
@@ -133,6 +135,32 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
     return total / max(1, len(memory))
 
 
+def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
+    """The Sedan-vs-Bus-or-Truck classifier (`stages.detection.extent`) fitted on the train
+    targets' sedans and trucks in their frames' row z-scores `z` (split -> (N, h, w)), with its
+    val AUC and the train row statistics (`stats`) that `detect_predict` standardises by; None
+    when train has too few of either."""
+    from stages.detection import extent
+
+    sets = {}
+    for s in ("train", "val"):
+        frames, rng, az, labels = [], [], [], []
+        for i, (cls, box) in enumerate(targets[s]):
+            for j, c in enumerate(cls.tolist()):
+                if CLASSES[c] in extent.VEHICLES:
+                    frames.append(i)
+                    rng.append(float(box[j, 0]) * SCALES["range_m"])
+                    az.append(float(box[j, 1]) * SCALES["azimuth_deg"])
+                    labels.append(CLASSES[c] == "Bus or Truck")
+        sets[s] = (extent.features_at(z[s], axes, frames, rng, az), labels)
+    model = extent.fit(*sets["train"])
+    if model is None:
+        return None
+    val_auc = extent.auc(model, *sets["val"])
+    return {**model, "val_auc": None if math.isnan(val_auc) else round(val_auc, 4),
+            "row_stats": stats.tolist()}
+
+
 # ----------------------------------------------------------------------------- training
 def train(job: dict, memories: Mapping[str, Memory] | None = None) -> None:
     """Train (or resume) the head of one job; rank 0 checkpoints into `job["scratch"]`.
@@ -170,8 +198,11 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
 
     head = build_head(cfg, encoder, tuple(train_mem.radar.frame_shape[1:]),
                       radar_axes(train_mem.radar), power_spec)
+    # the frames' power maps, shared by the peaks' row statistics, the visible targets and
+    # the truck classifier
+    power = {s: mem.radar_power(power_of) for s, mem in memories.items()}
     if cfg.proposals == "peaks":
-        head.set_row_stats(train_mem.radar_power(power_of))
+        head.set_row_stats(power["train"])
     model = trainable(cfg, encoder, head)
     for p in encoder.parameters():
         p.requires_grad_(cfg.finetune_encoder)
@@ -191,18 +222,20 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
                                                cfg.warmup_frac, "detect")
     targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
     hidden: dict[str, int] = {}
+    axes, stats = radar_axes(train_mem.radar), row_stats(power["train"])
+    z = {s: (p - stats[0][:, None]) / stats[1][:, None] for s, p in power.items()}
+    del power                               # at full geometry, a few GB
     if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
-        power = {s: mem.radar_power(power_of) for s, mem in memories.items()}
-        axes, stats = radar_axes(train_mem.radar), row_stats(power["train"])
-        for s, p in power.items():
-            z = (p - stats[0][:, None]) / stats[1][:, None]
-            targets[s], hidden[s] = visible_targets(targets[s], z, axes, cfg.target_min_z)
+        for s in z:
+            targets[s], hidden[s] = visible_targets(targets[s], z[s], axes, cfg.target_min_z)
             if ctx.is_main:
                 total_objects = sum(len(t) for t in job["targets"][s])
                 print(f"detect: {s}: {hidden[s]} of {total_objects} target objects below "
                       f"z = {cfg.target_min_z} (not trained on)", file=sys.stderr)
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,
-            "resumed_from": [], "targets_below_min_z": hidden}
+            "resumed_from": [], "targets_below_min_z": hidden,
+            "truck_classifier": truck_classifier(targets, z, stats, axes) if ctx.is_main
+            else None}
     step, saved = resume(job, model, opt, meta, ("history", "best", "done"), "detect", total,
                          ctx.is_main)
     best_state = {k[5:]: v for k, v in saved.items() if k.startswith("best.")}
@@ -294,7 +327,9 @@ def _run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path,
     model.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("best.")})
     save_tensors_atomic(out / HEAD_FILE, dict(model.state_dict()))
     cells = [int(n) for n in head.level_cells]
-    metrics = {"val_loss_best": meta["best"]["val_loss"]}
+    trucks = meta.get("truck_classifier") or {}
+    metrics = {"val_loss_best": meta["best"]["val_loss"],
+               "truck_classifier_val_auc": trucks.get("val_auc")}
     write_json_atomic(out / CONFIG_FILE, {
         "detect": job["cfg"], "classes": list(CLASSES), "scales": SCALES,
         "align_key": job["align_key"], "n_memory_cells": cells,
@@ -302,7 +337,8 @@ def _run(cfg: DetectConfig, inputs: Inputs, out: Path, scratch: Path,
         # the speed stays in scratch/checkpoint.json (artifact bytes depend on inputs only)
         "history": [{k: v for k, v in h.items() if k != "steps_per_s"}
                     for h in meta["history"]],
-        "best": meta["best"], "metrics": metrics})
+        "best": meta["best"], "metrics": metrics,
+        "truck_classifier": meta.get("truck_classifier")})
     return {"format": "json", "features": cfg.features, "n_memory_cells": cells,
             "best_epoch": meta["best"]["epoch"], "steps": meta["step"],
             "targets_below_min_z": meta.get("targets_below_min_z", {}),

@@ -7,8 +7,11 @@ with the best val near F1 (`threshold_by`; decision 0223): the caption F1 counti
 object only when it lies within the near-pair gate of a GT object of its class (unless
 `detect_predict.score_threshold` is set). With `class_threshold_min_objects` = N, each class
 with at least N val caption objects then gets its own threshold, by the same criterion
-(decision 0225). A detection
-within `nms_m` of a higher-scoring one of its class is dropped first (decision 0194). Artifact
+(decision 0225). With `truck_by_extent`, `detect`'s
+truck classifier (`stages.detection.extent`) first re-decides each Sedan or Bus or Truck
+detection, at the logit threshold with the best val figure at the shared threshold (none, if
+none gains; the shared threshold is then chosen again; decision 0228). A detection
+within `nms_m` of a higher-scoring one of its class is dropped next (decision 0194). Artifact
 files, for the val and test frames:
 
 * `predictions.jsonl` — {frame_id, split, text}: a JSON caption built exactly as the GT ones
@@ -16,8 +19,8 @@ files, for the val and test frames:
   like decode's captions;
 * `boxes.jsonl` — {frame_id, split, boxes: [{class, score, x, y, l, w, heading_deg, range_m,
   azimuth_deg}]}, every query above `min_box_score`, for BEV AP;
-* `config.json` — the threshold (and any class thresholds), the val figures they were chosen
-  on and the head's key.
+* `config.json` — the threshold (and any class thresholds, the truck logit threshold), the val
+  figures they were chosen on and the head's key.
 
 A frame `project` wrote as NaN (decision 0160) gets an empty caption with `no_input` and no
 boxes, so it stays among the scored frames.
@@ -35,6 +38,7 @@ from schemas.captions import CaptionsConfig
 from schemas.detect import DetectConfig
 from schemas.detect_predict import DetectPredictConfig
 from stages.common.frames import read_frames
+from stages.detection import extent
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, Memory, build_head,
                                    caption_text, check_objects, load_encoder, one_thread,
                                    power_stats, predict, radar_axes, radar_frame_ids, radar_set,
@@ -141,6 +145,35 @@ def choose_class_thresholds(frames, dets, captions: CaptionsConfig, threshold: f
     return chosen, best
 
 
+def choose_truck_logit(frames, dets_at, threshold: float, captions: CaptionsConfig,
+                       by: str, base: dict) -> tuple[float | None, dict]:
+    """The logit threshold of the truck classifier (`extent.THRESHOLDS`; `dets_at(t)`: the val
+    detections relabelled at t) with the best val `by` at the confidence `threshold`, and the
+    val caption figures at it; (None, `base`) when none gains strictly over the head's own
+    classes (`base`: their figures)."""
+    key = CRITERION[by]
+    gt = _gt_objects(frames, captions)
+    best: tuple[float | None, dict] = (None, base)
+    for t in extent.THRESHOLDS:
+        m = caption_scores(frames, dets_at(t), threshold, captions, gt)
+        if (m[key] or 0) > (best[1][key] or 0) + 1e-12:
+            best = (t, m)
+    return best
+
+
+def frame_truck_logits(model: dict, dets: list[list[dict]], memory: Memory, head) -> list:
+    """Per frame, per detection: the truck classifier's logit (None for a class other than
+    Sedan or Bus or Truck), read from the frames' power as row z-scores against the train rows
+    the classifier was fitted on."""
+    import torch
+
+    stats = torch.tensor(model["row_stats"], dtype=torch.float32)
+    power = memory.radar_power(head.frame_power)
+    z = (power - stats[0][:, None]) / stats[1][:, None]
+    axes = radar_axes(memory.radar)
+    return extent.vehicle_logits(model, dets, z, axes)
+
+
 def load_head(detect: Artifact, align: Artifact, radar):
     """(encoder, head, head config) of a `detect` artifact over its `align` encoder, for the
     geometry of `radar` (a RadarFrames set)."""
@@ -187,23 +220,40 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
     stats = radar_stats(inputs["align"].path)
     encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"],
                                         radar_set(inputs["project"].path, ids["val"][:1], stats))
-    results = {}
+    trucks = json.loads(inputs["detect"].file(CONFIG_FILE).read_text()).get("truck_classifier")
+    if not cfg.truck_by_extent:
+        trucks = None
+    raw, logits = {}, {}
     for s in SPLITS:
         if ids[s]:
             memory = Memory(radar_set(inputs["project"].path, ids[s], stats), encoder,
                             head_cfg.features, cfg.batch_size, True, s, head_cfg.local)
-            results[s] = predict(head, memory, cfg.batch_size)
-            if cfg.nms_m:
-                results[s] = [suppress(d, cfg.nms_m) for d in results[s]]
-    t1 = time.perf_counter()
+            raw[s] = predict(head, memory, cfg.batch_size)
+            if trucks is not None:
+                logits[s] = frame_truck_logits(trucks, raw[s], memory, head)
 
+    def detections(split: str, truck_logit: float | None) -> list[list[dict]]:
+        dets = extent.relabel(raw[split], logits.get(split, []), truck_logit)
+        return [suppress(d, cfg.nms_m) for d in dets] if cfg.nms_m else dets
+
+    t1 = time.perf_counter()
     val_frames = [frames[f] for f in ids["val"]]
-    if cfg.score_threshold is None:
-        threshold, val_caption = choose_threshold(val_frames, results["val"], captions,
-                                                  cfg.threshold_by)
-    else:
-        threshold = cfg.score_threshold
-        val_caption = caption_scores(val_frames, results["val"], threshold, captions)
+
+    def threshold_on(dets):
+        if cfg.score_threshold is None:
+            return choose_threshold(val_frames, dets, captions, cfg.threshold_by)
+        return cfg.score_threshold, caption_scores(val_frames, dets, cfg.score_threshold,
+                                                   captions)
+
+    threshold, val_caption = threshold_on(detections("val", None))
+    truck_logit = None
+    if trucks is not None:
+        truck_logit, val_caption = choose_truck_logit(
+            val_frames, lambda t: detections("val", t), threshold, captions, cfg.threshold_by,
+            val_caption)
+        if truck_logit is not None:
+            threshold, val_caption = threshold_on(detections("val", truck_logit))
+    results = {s: detections(s, truck_logit) for s in raw}
     own = {}
     if cfg.class_threshold_min_objects is not None:
         own, val_caption = choose_class_thresholds(val_frames, results["val"], captions,
@@ -239,6 +289,9 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
                **{k: align_metrics.get(k) for k in PROBES}}
     write_json_atomic(out / CONFIG_FILE, {"detect_key": inputs["detect"].key,
                                           "score_threshold": threshold,
-                                          "class_thresholds": own, "metrics": metrics})
+                                          "class_thresholds": own,
+                                          "truck_logit_threshold": truck_logit,
+                                          "metrics": metrics})
     return {"format": "json", "score_threshold": threshold, "class_thresholds": own,
+            "truck_logit_threshold": truck_logit,
             "n_frames": {s: len(ids[s]) + len(masked[s]) for s in SPLITS}, "metrics": metrics}

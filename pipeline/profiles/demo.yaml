@@ -139,6 +139,7 @@ detect_predict:           # the trained head on the val and test frames (a test 
   score_threshold: null   # null: the confidence with the best val `threshold_by`
   threshold_by: near_f1   # near_f1: objects count only where they are (0223); caption_f1
   class_threshold_min_objects: null  # N: a class with >= N val caption objects gets its own threshold (0225)
+  truck_by_extent: true   # re-decide Sedan vs Bus or Truck by the return's size and strength (0228)
   min_box_score: 0.01
   nms_m: 3.0              # drop same-class detections this close (m) to a higher-scoring one; null: off (0194)
   batch_size: 64

@@ -266,3 +266,44 @@ def test_the_visibility_gate_reads_the_same_power_with_any_local_map(detect_smal
         power[local] = detect.job_memories(job, encoder)["train"].radar_power(frame_power)
     assert power["input"].shape[0] == 24 and power["input"].dim() == 3
     assert torch.allclose(power["input"], power["stem"])
+
+
+def test_the_truck_classifier_is_fitted_on_train_and_its_threshold_chosen_on_val(
+        detect_small, tmp_path):
+    """Decision 0228: `detect` fits the classifier on the train targets (the fixture's trucks
+    are the brighter blobs), `detect_predict` re-decides only Sedan-or-Truck detections, at a
+    logit threshold of its grid (or none), and `truck_by_extent: false` keeps the head's
+    classes."""
+    from stages.detection import extent
+
+    cfg = DetectConfig(epochs=2, **SMALL)
+    out, scratch = _dirs(tmp_path, "trucks")
+    trained = detect.run(cfg, detect_small, out, scratch, captions=CaptionsConfig())
+    model = json.loads((out / "config.json").read_text())["truck_classifier"]
+    assert model["n_truck"] >= extent.MIN_OBJECTS and model["n_sedan"] >= extent.MIN_OBJECTS
+    assert model["train_auc"] > 0.8 and len(model["row_stats"]) == 2
+    assert trained["metrics"]["truck_classifier_val_auc"] == model["val_auc"]
+    head = Artifact("detect", "d" * 64, out, {"outputs": trained})
+    boxes, f1 = {}, {}
+    for on in (True, False):
+        pout, pscratch = _dirs(tmp_path, f"predict-{on}")
+        predicted = detect_predict.run(
+            DetectPredictConfig(truck_by_extent=on, nms_m=None, min_box_score=0.0,
+                                score_threshold=0.5),
+            {**detect_small, "detect": head}, pout, pscratch, captions=CaptionsConfig())
+        boxes[on] = [b for r in _rows(pout / "boxes.jsonl") for b in r["boxes"]]
+        f1[on] = predicted["metrics"]["val_f1"]
+        tau = predicted["truck_logit_threshold"]
+        assert tau == json.loads((pout / "config.json").read_text())["truck_logit_threshold"]
+        # the fixture's head, two epochs in, calls the bright blobs Sedan: relabelling gains
+        assert (tau is None) if not on else (tau in extent.THRESHOLDS)
+    assert f1[True] > f1[False]
+    assert len(boxes[True]) == len(boxes[False]) > 0
+    changed = 0
+    for a, b in zip(boxes[True], boxes[False]):
+        assert {k: v for k, v in a.items() if k != "class"} == \
+            {k: v for k, v in b.items() if k != "class"}
+        if a["class"] != b["class"]:
+            assert {a["class"], b["class"]} == set(extent.VEHICLES)
+            changed += 1
+    assert changed

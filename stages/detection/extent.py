@@ -1,0 +1,154 @@
+"""Sedan or Bus or Truck, told apart by the size and strength of the radar return (decision 0228).
+
+The head calls nearly every truck a Sedan (decision 0225), yet a truck is what a radar sees most
+plainly: 10 m long and 25 dBsm against a sedan's 4.6 m and 10 dBsm (`scene.CLASS_SPECS`; K-RADAR's
+buses and trucks are as long). A class-balanced logistic regression on the frame around an
+object separates them: `detect` fits it on the train frames' GT sedans and trucks, and
+`detect_predict` applies it to every detection the head calls either, with the logit above which
+it says Bus or Truck chosen on val.
+
+Its features, at the bin nearest an object's (range, azimuth) of the frame's power as row
+z-scores against the train rows (`z`, as `visible_targets` uses): the strongest z of the 3 × 3
+bins; the number of bins with z above 1, 2 and 3 within ±`RANGE_M` and ±`AZIMUTH_DEG` (log1p),
+the window a 10 m return fills; the range / 80 m; and the first four times the range (a far
+return spreads over fewer bins). The window is set in metres and degrees, so the same code reads
+the demo's and K-RADAR's full geometry.
+"""
+from __future__ import annotations
+
+import math
+
+VEHICLES = ("Sedan", "Bus or Truck")
+RANGE_M, AZIMUTH_DEG = 11.0, 8.0     # half-extents of the counting window
+LEVELS = (1.0, 2.0, 3.0)             # the z-scores counted above
+MIN_OBJECTS = 5                      # of each class, to fit at all
+L2 = 1e-3                            # on the standardised features' weights
+THRESHOLDS = tuple(0.5 * i for i in range(9))    # the val grid of logit thresholds
+
+
+def window_bins(axes: tuple) -> tuple[int, int]:
+    """(range, azimuth) half-widths in bins of the counting window at the bins `axes`."""
+    steps = [abs(float(a[1]) - float(a[0])) if len(a) > 1 else math.inf for a in axes]
+    return tuple(max(1, round(half / step)) if math.isfinite(step) else 0
+                 for half, step in zip((RANGE_M, AZIMUTH_DEG), steps))
+
+
+def feature_maps(z, axes: tuple):
+    """(N, 9, h, w) the features at every bin of the frames' row z-scores `z` (N, h, w)."""
+    import torch
+    import torch.nn.functional as F
+
+    x = torch.as_tensor(z, dtype=torch.float32)[:, None]
+    kr, ka = window_bins(axes)
+    size = (2 * kr + 1, 2 * ka + 1)
+    base = [F.max_pool2d(x, 3, stride=1, padding=1)]
+    for level in LEVELS:       # count_include_pad: the mean over the whole window, padding as 0
+        share = F.avg_pool2d((x > level).float(), size, stride=1, padding=(kr, ka),
+                             count_include_pad=True)
+        base.append(torch.log1p(share * size[0] * size[1]))
+    rng = torch.as_tensor(axes[0], dtype=torch.float32)[None, None, :, None] / 80.0
+    rng = rng.expand_as(x)
+    return torch.cat(base + [rng] + [b * rng for b in base], dim=1)
+
+
+def features_at(z, axes: tuple, frames, range_m, azimuth_deg, chunk: int = 64):
+    """(n, 9) numpy: the features of frame `frames[i]` of the row z-scores `z` (N, h, w) at
+    the bin nearest (`range_m[i]`, `azimuth_deg[i]`), for n objects (three equal-length
+    sequences). The feature maps are built `chunk` frames at a time: at K-RADAR's full
+    geometry a frame's nine maps take 1 MB."""
+    import numpy as np
+
+    r_axis, a_axis = (np.asarray(a, np.float64) for a in axes)
+    frames = np.asarray(frames, np.int64).reshape(-1)
+    ri = np.abs(np.asarray(range_m, np.float64).reshape(-1, 1) - r_axis).argmin(1)
+    ai = np.abs(np.asarray(azimuth_deg, np.float64).reshape(-1, 1) - a_axis).argmin(1)
+    out = np.zeros((len(frames), 9))
+    for lo in np.unique(frames // chunk) * chunk:
+        here = (frames >= lo) & (frames < lo + chunk)
+        maps = feature_maps(z[lo:lo + chunk], axes).numpy()
+        out[here] = maps[frames[here] - lo, :, ri[here], ai[here]]
+    return out
+
+
+def _auc(score, label) -> float:
+    import numpy as np
+    from scipy.stats import rankdata
+
+    label = np.asarray(label, bool)
+    n1, n0 = int(label.sum()), int((~label).sum())
+    if not n1 or not n0:
+        return float("nan")
+    return float((rankdata(score)[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def fit(features, is_truck) -> dict | None:
+    """The classifier fitted on `features` (n, 9) of GT sedans and trucks (`is_truck`, n):
+    {mean, std, weights, bias, n_sedan, n_truck, train_auc}, each class weighted by the other's
+    count (so logit 0 is an even call whatever the train mix); None with fewer than
+    `MIN_OBJECTS` of either class."""
+    import numpy as np
+    from scipy.optimize import minimize
+
+    x = np.asarray(features, np.float64)
+    y = np.asarray(is_truck, bool)
+    n_truck, n_sedan = int(y.sum()), int((~y).sum())
+    if min(n_truck, n_sedan) < MIN_OBJECTS:
+        return None
+    mean, std = x.mean(0), x.std(0)
+    std[std < 1e-9] = 1.0
+    xs = np.c_[np.ones(len(x)), (x - mean) / std]
+    sw = np.where(y, n_sedan / n_truck, 1.0)
+    sw /= sw.sum()
+    yf = y.astype(np.float64)
+
+    def loss(w):
+        logit = xs @ w
+        p = 0.5 * (1 + np.tanh(logit / 2))                      # a stable sigmoid
+        value = (sw * (np.logaddexp(0, logit) - yf * logit)).sum() + L2 * (w[1:] ** 2).sum()
+        grad = xs.T @ (sw * (p - yf))
+        grad[1:] += 2 * L2 * w[1:]
+        return value, grad
+
+    w = minimize(loss, np.zeros(xs.shape[1]), jac=True, method="L-BFGS-B").x
+    return {"mean": mean.tolist(), "std": std.tolist(), "weights": w[1:].tolist(),
+            "bias": float(w[0]), "n_sedan": n_sedan, "n_truck": n_truck,
+            "train_auc": round(_auc(xs @ w, y), 4)}
+
+
+def logits(model: dict, features):
+    """(n,) the classifier's Bus-or-Truck-vs-Sedan logits for `features` (n, 9)."""
+    import numpy as np
+
+    x = (np.asarray(features, np.float64) - np.asarray(model["mean"])) / np.asarray(model["std"])
+    return x @ np.asarray(model["weights"]) + model["bias"]
+
+
+def auc(model: dict, features, is_truck) -> float:
+    """ROC AUC of the classifier's logits for `features` of GT sedans and trucks."""
+    return _auc(logits(model, features), is_truck)
+
+
+def vehicle_logits(model: dict, dets: list[list[dict]], z, axes: tuple) -> list[list]:
+    """Per frame, per detection: the logit of each detection the head calls Sedan or Bus or
+    Truck at its (range, azimuth) in the frames' row z-scores `z` (N, h, w), None for the
+    other classes."""
+    where = [(f, i) for f, d in enumerate(dets) for i, b in enumerate(d)
+             if b["class"] in VEHICLES]
+    out: list[list] = [[None] * len(d) for d in dets]
+    if where:
+        x = features_at(z, axes, [f for f, _ in where],
+                        [dets[f][i]["range_m"] for f, i in where],
+                        [dets[f][i]["azimuth_deg"] for f, i in where])
+        for (f, i), v in zip(where, logits(model, x).tolist()):
+            out[f][i] = v
+    return out
+
+
+def relabel(dets: list[list[dict]], frame_logits: list[list], threshold: float | None):
+    """`dets` with each Sedan or Bus or Truck detection called Bus or Truck when its logit
+    exceeds `threshold`, else Sedan; None: the head's classes, unchanged. The score stays the
+    head's (its confidence that a vehicle is there)."""
+    if threshold is None:
+        return dets
+    return [[{**b, "class": VEHICLES[v > threshold]} if v is not None else b
+             for b, v in zip(d, lg)] for d, lg in zip(dets, frame_logits)]

@@ -1,0 +1,98 @@
+"""The Sedan-vs-Bus-or-Truck classifier on the return's size and strength (decision 0228): its
+window follows the geometry, it learns a long bright return from a short faint one, and
+relabelling touches the two vehicle classes only."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.detection import extent
+
+DEMO_AXES = (np.arange(64) * 1.85 + 0.9, np.linspace(53, -53, 27))        # 1.85 m, 4.08°
+
+
+def _frames(n: int, seed: int = 0):
+    """`n` frames of row z-scores (noise) with one object each: a truck (every other frame) is a
+    z ≈ 4 streak 10 m along range, a sedan one z ≈ 2.5 bin. (z, [(range, azimuth, is_truck)])."""
+    rng = np.random.default_rng(seed)
+    z = rng.normal(0, 1, (n, 64, 27)).astype(np.float32)
+    objects = []
+    for i in range(n):
+        ri, ai, truck = int(rng.integers(5, 50)), int(rng.integers(3, 24)), i % 2 == 0
+        if truck:
+            z[i, ri:ri + 6, ai] += 4.0 + rng.normal(0, 0.3, 6)
+        else:
+            z[i, ri, ai] += 2.5
+        objects.append((DEMO_AXES[0][ri], DEMO_AXES[1][ai], truck))
+    return z, objects
+
+
+def _features(z, objects):
+    return extent.features_at(z, DEMO_AXES, range(len(objects)), [r for r, _, _ in objects],
+                              [a for _, a, _ in objects], chunk=7)   # chunks: any size
+
+
+def test_the_window_is_set_in_metres_and_degrees():
+    assert extent.window_bins(DEMO_AXES) == (6, 2)
+    full = (np.arange(256) * 0.46, np.linspace(53, -53, 107))             # K-RADAR's bins
+    assert extent.window_bins(full) == (24, 8)
+
+
+def test_features_count_the_bins_of_a_long_return():
+    z = np.zeros((1, 64, 27), np.float32)
+    z[0, 10:16, 5] = 4.0                           # 6 bins above 3, around bin (12, 5)
+    f = extent.features_at(z, DEMO_AXES, [0],
+                           [DEMO_AXES[0][12]], [DEMO_AXES[1][5]])[0]
+    assert f.shape == (9,)
+    assert f[0] == pytest.approx(4.0)                              # strongest of 3 x 3
+    assert f[1:4] == pytest.approx([np.log1p(6)] * 3)             # above 1, 2 and 3
+    assert f[4] == pytest.approx(DEMO_AXES[0][12] / 80)
+    assert f[5] == pytest.approx(4.0 * f[4])
+
+
+def test_fit_separates_trucks_from_sedans_on_unseen_frames():
+    z, objects = _frames(200)
+    model = extent.fit(_features(z, objects), [t for *_, t in objects])
+    assert model["n_truck"] == 100 and model["n_sedan"] == 100
+    assert model["train_auc"] > 0.98
+    z2, objects2 = _frames(100, seed=1)
+    assert extent.auc(model, _features(z2, objects2), [t for *_, t in objects2]) > 0.95
+
+
+def test_fit_needs_both_classes():
+    z, objects = _frames(40)
+    sedans = [i for i, (*_, t) in enumerate(objects) if not t]
+    x = _features(z, objects)
+    assert extent.fit(x[sedans], [False] * len(sedans)) is None
+    few = sedans + [0, 2, 4, 6]                                  # four trucks: below the floor
+    assert extent.fit(x[few], [objects[i][2] for i in few]) is None
+
+
+def test_relabel_redecides_the_two_vehicle_classes_only():
+    z, objects = _frames(200)
+    model = extent.fit(_features(z, objects), [t for *_, t in objects])
+    (r0, a0, truck0), (r1, a1, truck1) = objects[:2]
+    assert truck0 and not truck1
+    dets = [[{"class": "Sedan", "range_m": r0, "azimuth_deg": a0, "score": 0.9},
+             {"class": "Pedestrian", "range_m": r0, "azimuth_deg": a0, "score": 0.5}],
+            [{"class": "Bus or Truck", "range_m": r1, "azimuth_deg": a1, "score": 0.8}]]
+    lg = extent.vehicle_logits(model, dets, z[:2], DEMO_AXES)
+    assert lg[0][1] is None and lg[0][0] > 0 > lg[1][0]
+    assert extent.relabel(dets, lg, None) is dets                 # None: the head's classes
+    out = extent.relabel(dets, lg, 0.0)
+    assert [b["class"] for b in out[0]] == ["Bus or Truck", "Pedestrian"]
+    assert out[1][0]["class"] == "Sedan"
+    assert out[0][0]["score"] == 0.9 and dets[0][0]["class"] == "Sedan"   # a copy, score kept
+    high = extent.relabel(dets, lg, lg[0][0] + 1)                 # above every logit: Sedan
+    assert [b["class"] for d in high for b in d] == ["Sedan", "Pedestrian", "Sedan"]
+
+
+def test_features_do_not_depend_on_the_chunk():
+    z, objects = _frames(20, seed=3)
+    frames = [i for i in range(20) for _ in range(2)]
+    rng = [objects[i][0] for i in frames]
+    az = [objects[i][1] - 4.0 * (k % 2) for k, i in enumerate(frames)]
+    whole = extent.features_at(z, DEMO_AXES, frames, rng, az)
+    assert whole.shape == (40, 9)
+    assert np.array_equal(whole, extent.features_at(z, DEMO_AXES, frames, rng, az, chunk=3))
+    assert extent.features_at(z, DEMO_AXES, [], [], []).shape == (0, 9)

@@ -265,6 +265,7 @@ stages:
     - stages/training/ddp.py
     - stages/training/job.py
     - stages/training/optim.py
+    - stages/training/positions.py
     - stages/training/precision.py
     - stages/training/probes.py
     - stages/training/schedule.py

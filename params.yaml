@@ -98,6 +98,7 @@ align:
   nproc: 1                # > 1: torchrun / DDP (gloo on CPU, NCCL on GPU)
   workers: 0              # data-loader worker processes
   checkpoint_every: 50    # steps; a killed run resumes from the last checkpoint
+  position_weight: 0.0    # > 0: a per-token position loss beside the alignment (0230)
   fov_max_range_m: 80.0
   fov_max_abs_azimuth_deg: 53.0
 

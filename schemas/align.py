@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import Field
+
 from .base import (AzimuthDeg, BatchSize, Decay, Epochs, Fraction, LearningRate, Outputs, Precision, Procs,
                    RangeM, Section, Seed, Steps, Workers)
 
@@ -23,6 +25,9 @@ class AlignConfig(Section):
     nproc: Procs = 1  # > 1: data-parallel under torchrun (gloo on CPU)
     workers: Workers = 0  # DataLoader worker processes per training process
     checkpoint_every: Steps = 50  # steps between checkpoints in scratch (and every epoch end)
+    # > 0: add this weight x a per-token position loss (each token: is an object in its cell,
+    # and the nearest one's azimuth and range; decision 0230); 0: the paper's Stage 1
+    position_weight: float = Field(0.0, ge=0, le=100)
     fov_max_range_m: RangeM = 80.0  # field of view for the probes' object counts (design §5)
     fov_max_abs_azimuth_deg: AzimuthDeg = 53.0
 

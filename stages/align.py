@@ -106,6 +106,9 @@ def plan(cfg: AlignConfig, inputs: Inputs, scratch: Path,
     by_id = {r["frame_id"]: r for r in frames}
     labels = {s: [probe_labels(by_id[f], cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg)
                   for f in ids] for s, ids in split_ids.items()}
+    positions = None
+    if cfg.position_weight:
+        positions = position_targets(cfg, project, split_ids, by_id, stride, grid)
     return {
         "cfg": cfg.model_dump(mode="json"),
         "project_dir": str(project.path), "teacher_dir": str(teacher.path),
@@ -119,23 +122,67 @@ def plan(cfg: AlignConfig, inputs: Inputs, scratch: Path,
             "projector": {"in_dim": 512, "hidden": vlm.hidden_size,
                           "output_norm": cfg.output_norm},
             "head": {"hidden": vlm.hidden_size, "teacher_dim": teacher_dim},
+            **({"position": {"hidden": vlm.hidden_size}} if positions else {}),
         },
+        **({"positions": positions} if positions else {}),
         "n_tokens": n_tokens, "scratch": str(scratch),
         "precision": resolve_precision(cfg.precision, device()),  # `auto` on this machine
     }
 
 
+def position_targets(cfg: AlignConfig, project: Artifact, split_ids: dict, by_id: dict,
+                     stride: int, grid: list[int]) -> dict:
+    """split -> per frame the tokens' position targets (`stages.training.positions`), from the
+    objects in the probes' field of view and the input bins' coordinates `project` wrote."""
+    from stages.kradar.zarr_io import open_group
+    from stages.training.positions import token_targets
+
+    if cfg.pool != "avg":
+        raise ValueError(f"align.position_weight needs align.pool: avg (a token per cell of the "
+                         f"grid), not {cfg.pool!r}")
+    group = open_group(project.part(project.parts[0]) / "radar.zarr")
+    if "range_m" not in group or "azimuth_deg" not in group:
+        raise ValueError(f"{project.part(project.parts[0]) / 'radar.zarr'}: no range_m / "
+                         f"azimuth_deg coordinates for align.position_weight (re-run project)")
+    axes = (group["range_m"][:], group["azimuth_deg"][:])
+    return {s: [token_targets(by_id[f].get("objects", []), axes, stride, tuple(grid),
+                              cfg.fov_max_range_m, cfg.fov_max_abs_azimuth_deg) for f in ids]
+            for s, ids in split_ids.items()}
+
+
 # ----------------------------------------------------------------------------- model and loss
 def build_model(model_cfg: dict):
-    """encoder → projector → head as one `nn.Sequential` (state keys `encoder.*`, ...)."""
+    """encoder → projector → head as one `nn.Sequential` (state keys `encoder.*`, ...), and
+    with a `position` entry in `model_cfg` the position head on the projector's tokens
+    (`position.*`; `forward_with_positions`)."""
     from collections import OrderedDict
 
     from torch import nn
 
+    from stages.nn.align_head import PositionHead
     from stages.training.checkpoint import build_align_modules
 
     encoder, projector, head = build_align_modules(model_cfg)
-    return nn.Sequential(OrderedDict(encoder=encoder, projector=projector, head=head))
+    modules = OrderedDict(encoder=encoder, projector=projector, head=head)
+    if "position" not in model_cfg:
+        return nn.Sequential(modules)
+
+    class WithPositionHead(nn.Sequential):
+        """The chain, with the position head beside it, not a step of it: model(x) is the
+        same prediction."""
+
+        def forward(self, x):
+            return self.head(self.projector(self.encoder(x)))
+
+    return WithPositionHead(OrderedDict(**modules,
+                                        position=PositionHead(model_cfg["position"]["hidden"])))
+
+
+def forward_with_positions(model, x):
+    """(teacher-space prediction, position-head output) of a model built with a position
+    head: both read the same projected tokens."""
+    tokens = model.projector(model.encoder(x))
+    return model.head(tokens), model.position(tokens)
 
 
 def alignment_loss(pred, target):
@@ -162,6 +209,26 @@ def datasets(job: dict, split: str):
                  TeacherTokens(Path(job["teacher_dir"]), ids))
 
 
+class WithPositions:
+    """(radar, teacher tokens, position targets) of a `Pairs` set: the per-token targets
+    (`stages.training.positions.token_targets`) of each frame, held in memory."""
+
+    def __init__(self, pairs, targets) -> None:
+        import torch
+
+        self.pairs, self.teacher = pairs, pairs.teacher
+        self.targets = torch.tensor(targets, dtype=torch.float32)
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def chunk_key(self, index: int):
+        return self.pairs.chunk_key(index)
+
+    def __getitem__(self, index: int):
+        return (*self.pairs[index], self.targets[index])
+
+
 def mean_loss(model, dataset, batch_size: int, predict=None, precision: str = "float32") -> float:
     """Per-frame mean alignment loss over a data set (eval mode, no gradients)."""
     import torch
@@ -173,8 +240,8 @@ def mean_loss(model, dataset, batch_size: int, predict=None, precision: str = "f
     dev = next(model.parameters()).device
     total, n = 0.0, 0
     with torch.no_grad():
-        for x, y in DataLoader(dataset, batch_size=batch_size):
-            x, y = x.to(dev), y.to(dev)
+        for batch in DataLoader(dataset, batch_size=batch_size):
+            x, y = batch[0].to(dev), batch[1].to(dev)
             if predict is None:
                 with autocast(precision, dev):
                     pred = model(x)
@@ -204,6 +271,7 @@ def _train(job: dict, ctx) -> None:
     from stages.training import ddp, optim
     from stages.training.checkpoint import save_checkpoint, training_state
     from stages.training.job import job_digest, rank_batches, resume, step_plan
+    from stages.training.positions import position_loss
     from stages.training.precision import autocast
     from stages.training.seed import seed_everything
     from stages.vlm.sensors import device
@@ -219,6 +287,8 @@ def _train(job: dict, ctx) -> None:
     params = list(model.parameters())
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     train_set, val_set = datasets(job, "train"), datasets(job, "val")
+    if job.get("positions"):                # the optional position loss (decision 0230)
+        train_set = WithPositions(train_set, job["positions"]["train"])
     steps_per_epoch, total, warmup = step_plan(len(train_set), cfg.batch_size, cfg.epochs,
                                                cfg.warmup_frac, "align")
     meta = {"job": job_digest(job), "history": [], "val_loss_initial": None, "resumed_from": [],
@@ -246,12 +316,19 @@ def _train(job: dict, ctx) -> None:
                            summary=False)
         t0 = time.perf_counter()
         model.train()
-        losses = []
-        for x, y in loader:
-            x, y = x.to(dev, non_blocking=True), y.to(dev, non_blocking=True)
+        losses, position_losses = [], []
+        for batch in loader:
+            x, y = batch[0].to(dev, non_blocking=True), batch[1].to(dev, non_blocking=True)
             with autocast(precision, dev):  # bf16 matmuls/convs where they pay (decision 0201)
-                pred = model(x)
+                if len(batch) > 2:
+                    pred, pos = forward_with_positions(model, x)
+                else:
+                    pred = model(x)
             loss = alignment_loss(pred.float(), y)
+            if len(batch) > 2:
+                pos_loss = position_loss(pos.float(), batch[2].to(dev))
+                position_losses.append(float(pos_loss.detach()))
+                loss = loss + cfg.position_weight * pos_loss
             if not torch.isfinite(loss):
                 hint = (" or bf16 arithmetic overflowed: rerun with -s align.precision=float32"
                         if precision == "bfloat16" else "")
@@ -267,10 +344,14 @@ def _train(job: dict, ctx) -> None:
         if ctx.is_main:
             val = mean_loss(model, val_set, cfg.batch_size, precision=precision)
             meta["history"].append({"epoch": epoch + 1, "step": step, "val_loss": val,
-                                    "train_loss": sum(losses) / max(1, len(losses))})
+                                    "train_loss": sum(losses) / max(1, len(losses)),
+                                    **({"train_position_loss": sum(position_losses)
+                                        / len(position_losses)} if position_losses else {})})
             log(f"align: epoch {epoch + 1}/{cfg.epochs} step {step} "
                 f"train {meta['history'][-1]['train_loss']:.4f} val {val:.4f} "
-                f"({time.perf_counter() - t0:.1f} s)")
+                + (f"position {meta['history'][-1]['train_position_loss']:.4f} "
+                   if position_losses else "")
+                + f"({time.perf_counter() - t0:.1f} s)")
         meta["done"] = epoch + 1 == cfg.epochs
         checkpoint()
     ddp.barrier(ctx)
@@ -316,11 +397,44 @@ def diagnostics(job: dict, model, vlm_dir: Path | None) -> dict:
     f_val, proj_norm = pooled_features(model.encoder, model.projector, val_set, cfg.batch_size)
     groups = [i.split("/")[0] for i in job["train_ids"]]
     return {
+        **(position_metrics(model, val_set, job["positions"]["val"], cfg.batch_size)
+           if job.get("positions") else {}),
         "val_loss_mean_baseline": baseline,
         **probe_metrics(f_train, job["labels"]["train"], f_val, job["labels"]["val"], groups),
         "token_norm_projector": proj_norm,
         "token_norm_embedding": embedding_norm(vlm_dir),
     }
+
+
+def position_metrics(model, val_set, targets, batch_size: int) -> dict:
+    """The position head on val: its loss, the share of tokens whose presence it gets right,
+    and the azimuth / range MAE on the tokens that hold an object (degrees, metres)."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    from stages.training.positions import AZIMUTH_SCALE_DEG, RANGE_SCALE_M, position_loss
+
+    model.eval()
+    dev = next(model.parameters()).device
+    preds = []
+    with torch.no_grad():
+        for x, _ in DataLoader(val_set, batch_size=batch_size):
+            preds.append(forward_with_positions(model, x.to(dev))[1].float().cpu())
+    pred, target = torch.cat(preds), torch.tensor(targets, dtype=torch.float32)
+    present = target[..., 0] > 0.5
+    share = float(present.float().mean())
+
+    def mae(j: int, scale: float) -> tuple[float, float]:     # the head's, a constant's
+        t = target[..., j][present]
+        return (float((pred[..., j][present] - t).abs().mean() * scale),
+                float((t - t.median()).abs().mean() * scale))
+
+    (az, az_const), (rng, rng_const) = mae(1, AZIMUTH_SCALE_DEG), mae(2, RANGE_SCALE_M)
+    return {"val_position_loss": float(position_loss(pred, target)),
+            "val_position_presence_acc": float(((pred[..., 0] > 0) == present).float().mean()),
+            "val_position_presence_acc_majority": max(share, 1 - share),
+            "val_position_azimuth_mae": az, "val_position_azimuth_mae_median": az_const,
+            "val_position_range_mae": rng, "val_position_range_mae_median": rng_const}
 
 
 # ----------------------------------------------------------------------------- the stage

@@ -31,6 +31,7 @@ SWEEP = (0, -1, HUGE)
 LEGIT: dict[str, set[int]] = {
     "*.seed": {0},                        # seeds start at 0
     "align.workers": {0},                 # 0: data loading in the training process
+    "align.position_weight": {0},         # 0: no position loss (the paper's Stage 1)
     "*.weight_decay": {0},                # 0: no weight decay
     "*.warmup_frac": {0},                 # 0: no warm-up
     "siglip_prior.invariance": {0},       # 0: one view, no two-view term

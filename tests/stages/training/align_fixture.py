@@ -71,6 +71,11 @@ def build_fixture(root: Path, frames_per_seq: int = 16, shape=(5, 32, 32), grid=
             arr[:] = data
             g.create_array("frame_id", shape=(len(ids),), dtype=str,
                            dimension_names=["frame"])[:] = np.array(ids)
+            if base == "project":       # the bins' coordinates, as `project` writes them
+                g.create_array("range_m", shape=(r,), dtype="float64",
+                               dimension_names=["range"])[:] = np.arange(r) * 0.5
+                g.create_array("azimuth_deg", shape=(a,), dtype="float64",
+                               dimension_names=["azimuth"])[:] = (np.arange(a) - a / 2) * 2.0
         parts[seq] = tparts[seq] = {}
     train = np.concatenate(all_radar)
     stats = {"channel": [f"ch{i}" for i in range(c)],

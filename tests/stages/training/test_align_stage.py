@@ -52,6 +52,7 @@ def test_stage1_loss_falls_and_the_artifact_reloads(artifacts_small, tmp_path):
     AlignOutputs.model_validate(outputs)
     m = outputs["metrics"]
     assert METRIC_KEYS <= set(m)
+    assert not [k for k in m if k.startswith("val_position")]   # no position loss by default
     assert m["val_loss_final"] < 0.5 * m["val_loss_initial"]
     assert m["probe_count_rmse"] < m["probe_count_rmse_mean_baseline"]
     assert m["token_norm_embedding"] is None            # no VLM directory in this test

@@ -177,7 +177,7 @@ def train(job: dict, memories: Mapping[str, Memory] | None = None) -> None:
 def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     import torch
 
-    from stages.nn.detr_head import SetCriterion, frame_power, row_stats
+    from stages.nn.detr_head import SetCriterion, frame_power, row_stats, row_z
     from stages.training import ddp, optim
     from stages.training.checkpoint import save_checkpoint, training_state
     from stages.training.job import job_digest, rank_batches, resume, step_plan
@@ -223,7 +223,7 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     targets = {s: [target_tensors(t) for t in job["targets"][s]] for s in ("train", "val")}
     hidden: dict[str, int] = {}
     axes, stats = radar_axes(train_mem.radar), row_stats(power["train"])
-    z = {s: (p - stats[0][:, None]) / stats[1][:, None] for s, p in power.items()}
+    z = {s: row_z(p, stats) for s, p in power.items()}
     del power                               # at full geometry, a few GB
     if cfg.target_min_z is not None:        # only what the frame shows (decision 0221)
         for s in z:

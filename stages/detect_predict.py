@@ -106,6 +106,12 @@ def near_f1(stats) -> float:
     return float(2 * c["near_n"] / written) if written else 0.0
 
 
+def _gains(m: dict, best: dict, key: str) -> bool:
+    """Whether the val figures `m` beat `best` strictly on `key` (a tie keeps the earlier
+    choice: the lower threshold, the shared one, the head's own classes)."""
+    return (m[key] or 0) > (best[key] or 0) + 1e-12
+
+
 def choose_threshold(frames, dets, captions: CaptionsConfig,
                      by: str = "near_f1") -> tuple[float, dict]:
     """The confidence threshold with the best val `by` (near_f1 | caption_f1; ties: the
@@ -115,7 +121,7 @@ def choose_threshold(frames, dets, captions: CaptionsConfig,
     best = None
     for t in THRESHOLDS:
         m = caption_scores(frames, dets, t, captions, gt)
-        if best is None or (m[key] or 0) > (best[1][key] or 0) + 1e-12:
+        if best is None or _gains(m, best[1], key):
             best = (t, m)
     return best
 
@@ -140,7 +146,7 @@ def choose_class_thresholds(frames, dets, captions: CaptionsConfig, threshold: f
         for c in own:
             for t in THRESHOLDS:
                 m = caption_scores(frames, dets, threshold, captions, gt, {**chosen, c: t})
-                if (m[key] or 0) > (best[key] or 0) + 1e-12:
+                if _gains(m, best, key):
                     chosen, best = {**chosen, c: t}, m
     return chosen, best
 
@@ -156,7 +162,7 @@ def choose_truck_logit(frames, dets_at, threshold: float, captions: CaptionsConf
     best: tuple[float | None, dict] = (None, base)
     for t in extent.THRESHOLDS:
         m = caption_scores(frames, dets_at(t), threshold, captions, gt)
-        if (m[key] or 0) > (best[1][key] or 0) + 1e-12:
+        if _gains(m, best[1], key):
             best = (t, m)
     return best
 
@@ -167,11 +173,11 @@ def frame_truck_logits(model: dict, dets: list[list[dict]], memory: Memory, head
     the classifier was fitted on."""
     import torch
 
-    stats = torch.tensor(model["row_stats"], dtype=torch.float32)
-    power = memory.radar_power(head.frame_power)
-    z = (power - stats[0][:, None]) / stats[1][:, None]
-    axes = radar_axes(memory.radar)
-    return extent.vehicle_logits(model, dets, z, axes)
+    from stages.nn.detr_head import row_z
+
+    z = row_z(memory.radar_power(head.frame_power),
+              torch.tensor(model["row_stats"], dtype=torch.float32))
+    return extent.vehicle_logits(model, dets, z, radar_axes(memory.radar))
 
 
 def load_head(detect: Artifact, align: Artifact, radar):

@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import math
 
+from stages.detection.head import SCALES
+
 VEHICLES = ("Sedan", "Bus or Truck")
 RANGE_M, AZIMUTH_DEG = 11.0, 8.0     # half-extents of the counting window
 LEVELS = (1.0, 2.0, 3.0)             # the z-scores counted above
 MIN_OBJECTS = 5                      # of each class, to fit at all
 L2 = 1e-3                            # on the standardised features' weights
 THRESHOLDS = tuple(0.5 * i for i in range(9))    # the val grid of logit thresholds
+N_FEATURES = 2 * (1 + len(LEVELS)) + 1           # peak, counts; range; their products with it
 
 
 def window_bins(axes: tuple) -> tuple[int, int]:
@@ -34,7 +37,7 @@ def window_bins(axes: tuple) -> tuple[int, int]:
 
 
 def feature_maps(z, axes: tuple):
-    """(N, 9, h, w) the features at every bin of the frames' row z-scores `z` (N, h, w)."""
+    """(N, N_FEATURES, h, w) the features at every bin of the frames' row z-scores `z` (N, h, w)."""
     import torch
     import torch.nn.functional as F
 
@@ -46,13 +49,13 @@ def feature_maps(z, axes: tuple):
         share = F.avg_pool2d((x > level).float(), size, stride=1, padding=(kr, ka),
                              count_include_pad=True)
         base.append(torch.log1p(share * size[0] * size[1]))
-    rng = torch.as_tensor(axes[0], dtype=torch.float32)[None, None, :, None] / 80.0
+    rng = torch.as_tensor(axes[0], dtype=torch.float32)[None, None, :, None] / SCALES["range_m"]
     rng = rng.expand_as(x)
     return torch.cat(base + [rng] + [b * rng for b in base], dim=1)
 
 
 def features_at(z, axes: tuple, frames, range_m, azimuth_deg, chunk: int = 64):
-    """(n, 9) numpy: the features of frame `frames[i]` of the row z-scores `z` (N, h, w) at
+    """(n, N_FEATURES) numpy: the features of frame `frames[i]` of the row z-scores `z` (N, h, w) at
     the bin nearest (`range_m[i]`, `azimuth_deg[i]`), for n objects (three equal-length
     sequences). The feature maps are built `chunk` frames at a time: at K-RADAR's full
     geometry a frame's nine maps take 1 MB."""
@@ -62,7 +65,7 @@ def features_at(z, axes: tuple, frames, range_m, azimuth_deg, chunk: int = 64):
     frames = np.asarray(frames, np.int64).reshape(-1)
     ri = np.abs(np.asarray(range_m, np.float64).reshape(-1, 1) - r_axis).argmin(1)
     ai = np.abs(np.asarray(azimuth_deg, np.float64).reshape(-1, 1) - a_axis).argmin(1)
-    out = np.zeros((len(frames), 9))
+    out = np.zeros((len(frames), N_FEATURES))
     for lo in np.unique(frames // chunk) * chunk:
         here = (frames >= lo) & (frames < lo + chunk)
         maps = feature_maps(z[lo:lo + chunk], axes).numpy()
@@ -82,7 +85,7 @@ def _auc(score, label) -> float:
 
 
 def fit(features, is_truck) -> dict | None:
-    """The classifier fitted on `features` (n, 9) of GT sedans and trucks (`is_truck`, n):
+    """The classifier fitted on `features` (n, N_FEATURES) of GT sedans and trucks (`is_truck`, n):
     {mean, std, weights, bias, n_sedan, n_truck, train_auc}, each class weighted by the other's
     count (so logit 0 is an even call whatever the train mix); None with fewer than
     `MIN_OBJECTS` of either class."""
@@ -116,7 +119,7 @@ def fit(features, is_truck) -> dict | None:
 
 
 def logits(model: dict, features):
-    """(n,) the classifier's Bus-or-Truck-vs-Sedan logits for `features` (n, 9)."""
+    """(n,) the classifier's Bus-or-Truck-vs-Sedan logits for `features` (n, N_FEATURES)."""
     import numpy as np
 
     x = (np.asarray(features, np.float64) - np.asarray(model["mean"])) / np.asarray(model["std"])

@@ -69,6 +69,12 @@ def row_stats(power: Tensor) -> Tensor:
     return torch.stack([p.mean(1), p.std(1).clamp_min(1e-6)])
 
 
+def row_z(power: Tensor, stats: Tensor) -> Tensor:
+    """`power` (..., h, w) as z-scores of its range rows against `stats` (2, h), the rows'
+    mean and standard deviation (`row_stats`)."""
+    return (power - stats[0][:, None]) / stats[1][:, None]
+
+
 def mlp(d_in: int, d: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d), nn.ReLU(), nn.Linear(d, d), nn.ReLU(),
                          nn.Linear(d, d_out))
@@ -202,10 +208,9 @@ class DetrHead(nn.Module):
     def _standardised(self, power: Tensor) -> Tensor:
         """(B, 1, h, w) power -> its row z-scores, from the train mean or the frame's row
         median (`peak_floor`)."""
-        mean, std = self.row_stats[0][:, None], self.row_stats[1][:, None]
         if self.peak_floor == "frame":
             power = _less_row_median(power)
-        return (power - mean) / std
+        return row_z(power, self.row_stats)
 
     def peak_refs(self, fmap: Tensor, with_score: bool = False):
         """(B, Q, 2) normalised (range, azimuth) of the `n_queries` strongest 3 × 3 local
@@ -227,8 +232,7 @@ class DetrHead(nn.Module):
             return self.local_refs[pick]
         z = power.flatten(1).gather(1, pick)     # and the standardised power of each: (B, Q)
         if self.peak_floor == "both":            # (B, Q, 2): from the train and frame floors
-            mean, std = self.frame_row_stats[0][:, None], self.frame_row_stats[1][:, None]
-            zf = (_less_row_median(raw) - mean) / std
+            zf = row_z(_less_row_median(raw), self.frame_row_stats)
             return self.local_refs[pick], torch.stack([z, zf.flatten(1).gather(1, pick)], -1)
         return self.local_refs[pick], z.unsqueeze(-1)
 

@@ -43,7 +43,7 @@ def test_features_count_the_bins_of_a_long_return():
     z[0, 10:16, 5] = 4.0                           # 6 bins above 3, around bin (12, 5)
     f = extent.features_at(z, DEMO_AXES, [0],
                            [DEMO_AXES[0][12]], [DEMO_AXES[1][5]])[0]
-    assert f.shape == (9,)
+    assert f.shape == (extent.N_FEATURES,) == (9,)
     assert f[0] == pytest.approx(4.0)                              # strongest of 3 x 3
     assert f[1:4] == pytest.approx([np.log1p(6)] * 3)             # above 1, 2 and 3
     assert f[4] == pytest.approx(DEMO_AXES[0][12] / 80)
@@ -93,6 +93,6 @@ def test_features_do_not_depend_on_the_chunk():
     rng = [objects[i][0] for i in frames]
     az = [objects[i][1] - 4.0 * (k % 2) for k, i in enumerate(frames)]
     whole = extent.features_at(z, DEMO_AXES, frames, rng, az)
-    assert whole.shape == (40, 9)
+    assert whole.shape == (40, extent.N_FEATURES)
     assert np.array_equal(whole, extent.features_at(z, DEMO_AXES, frames, rng, az, chunk=3))
-    assert extent.features_at(z, DEMO_AXES, [], [], []).shape == (0, 9)
+    assert extent.features_at(z, DEMO_AXES, [], [], []).shape == (0, extent.N_FEATURES)

@@ -138,13 +138,14 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
 def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
     """The Sedan-vs-Bus-or-Truck classifier (`stages.detection.extent`) fitted on the train
     targets' sedans and trucks in their frames' row z-scores `z` (split -> (N, h, w)), with its
-    val AUC and the train row statistics (`stats`) that `detect_predict` standardises by; None
-    when train has too few of either."""
+    val AUC, the train row statistics (`stats`) that `detect_predict` standardises by and the
+    train sedans' and trucks' median sizes (a relabelled detection's box); None when train has
+    too few of either."""
     from stages.detection import extent
 
-    sets = {}
+    sets, sizes = {}, {}
     for s in ("train", "val"):
-        frames, rng, az, labels = [], [], [], []
+        frames, rng, az, labels, dims = [], [], [], [], []
         for i, (cls, box) in enumerate(targets[s]):
             for j, c in enumerate(cls.tolist()):
                 if CLASSES[c] in extent.VEHICLES:
@@ -152,13 +153,15 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
                     rng.append(float(box[j, 0]) * SCALES["range_m"])
                     az.append(float(box[j, 1]) * SCALES["azimuth_deg"])
                     labels.append(CLASSES[c] == "Bus or Truck")
+                    dims.append((CLASSES[c], *(float(v) * SCALES["size_m"] for v in box[j, 4:6])))
         sets[s] = (extent.features_at(z[s], axes, frames, rng, az), labels)
+        sizes[s] = extent.class_sizes(*zip(*dims)) if dims else {}
     model = extent.fit(*sets["train"])
     if model is None:
         return None
     val_auc = extent.auc(model, *sets["val"])
     return {**model, "val_auc": None if math.isnan(val_auc) else round(val_auc, 4),
-            "row_stats": stats.tolist()}
+            "row_stats": stats.tolist(), "sizes": sizes["train"]}
 
 
 # ----------------------------------------------------------------------------- training

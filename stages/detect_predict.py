@@ -239,7 +239,8 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
                 logits[s] = frame_truck_logits(trucks, raw[s], memory, head)
 
     def detections(split: str, truck_logit: float | None) -> list[list[dict]]:
-        dets = extent.relabel(raw[split], logits.get(split, []), truck_logit)
+        dets = extent.relabel(raw[split], logits.get(split, []), truck_logit,
+                              (trucks or {}).get("sizes"))
         return [suppress(d, cfg.nms_m) for d in dets] if cfg.nms_m else dets
 
     t1 = time.perf_counter()

@@ -147,11 +147,32 @@ def vehicle_logits(model: dict, dets: list[list[dict]], z, axes: tuple) -> list[
     return out
 
 
-def relabel(dets: list[list[dict]], frame_logits: list[list], threshold: float | None):
+def relabel(dets: list[list[dict]], frame_logits: list[list], threshold: float | None,
+            sizes: dict | None = None):
     """`dets` with each Sedan or Bus or Truck detection called Bus or Truck when its logit
     exceeds `threshold`, else Sedan; None: the head's classes, unchanged. The score stays the
-    head's (its confidence that a vehicle is there)."""
+    head's (its confidence that a vehicle is there). A detection whose class changes takes the
+    new class's (length, width) from `sizes` (class -> [l, w] m, the train objects' medians;
+    `class_sizes`): the head sized it as the class it called it."""
     if threshold is None:
         return dets
-    return [[{**b, "class": VEHICLES[v > threshold]} if v is not None else b
-             for b, v in zip(d, lg)] for d, lg in zip(dets, frame_logits)]
+
+    def redecided(b: dict, v: float) -> dict:
+        cls = VEHICLES[v > threshold]
+        if cls == b["class"]:
+            return b
+        l, w = (sizes or {}).get(cls, (b.get("l"), b.get("w")))
+        return {**b, "class": cls, "l": l, "w": w}
+
+    return [[redecided(b, v) if v is not None else b for b, v in zip(d, lg)]
+            for d, lg in zip(dets, frame_logits)]
+
+
+def class_sizes(classes, lengths, widths) -> dict:
+    """{vehicle class: [median length, median width] (m)} of the objects of each vehicle class
+    (`classes`, `lengths`, `widths`: one entry per object)."""
+    import numpy as np
+
+    c, l, w = (np.asarray(a) for a in (classes, lengths, widths))
+    return {v: [round(float(np.median(l[c == v])), 3), round(float(np.median(w[c == v])), 3)]
+            for v in VEHICLES if (c == v).any()}

@@ -282,6 +282,8 @@ def test_the_truck_classifier_is_fitted_on_train_and_its_threshold_chosen_on_val
     model = json.loads((out / "config.json").read_text())["truck_classifier"]
     assert model["n_truck"] >= extent.MIN_OBJECTS and model["n_sedan"] >= extent.MIN_OBJECTS
     assert model["train_auc"] > 0.8 and len(model["row_stats"]) == 2
+    (truck_l, truck_w), (sedan_l, sedan_w) = model["sizes"]["Bus or Truck"], model["sizes"]["Sedan"]
+    assert truck_l > sedan_l > 0 and truck_w > 0 and sedan_w > 0
     assert trained["metrics"]["truck_classifier_val_auc"] == model["val_auc"]
     head = Artifact("detect", "d" * 64, out, {"outputs": trained})
     boxes, f1 = {}, {}
@@ -301,9 +303,13 @@ def test_the_truck_classifier_is_fitted_on_train_and_its_threshold_chosen_on_val
     assert len(boxes[True]) == len(boxes[False]) > 0
     changed = 0
     for a, b in zip(boxes[True], boxes[False]):
-        assert {k: v for k, v in a.items() if k != "class"} == \
-            {k: v for k, v in b.items() if k != "class"}
-        if a["class"] != b["class"]:
+        box = ("class", "l", "w")
+        assert {k: v for k, v in a.items() if k not in box} == \
+            {k: v for k, v in b.items() if k not in box}
+        if a["class"] != b["class"]:            # re-decided: the class's train median size
             assert {a["class"], b["class"]} == set(extent.VEHICLES)
+            assert [a["l"], a["w"]] == model["sizes"][a["class"]]
             changed += 1
+        else:
+            assert (a["l"], a["w"]) == (b["l"], b["w"])
     assert changed

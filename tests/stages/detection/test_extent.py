@@ -83,8 +83,20 @@ def test_relabel_redecides_the_two_vehicle_classes_only():
     assert [b["class"] for b in out[0]] == ["Bus or Truck", "Pedestrian"]
     assert out[1][0]["class"] == "Sedan"
     assert out[0][0]["score"] == 0.9 and dets[0][0]["class"] == "Sedan"   # a copy, score kept
+    assert "l" not in out[0][0] or out[0][0]["l"] is None          # no sizes: none invented
+    sized = extent.relabel(dets, lg, 0.0, {"Bus or Truck": [10.0, 2.5], "Sedan": [4.6, 1.9]})
+    assert (sized[0][0]["l"], sized[0][0]["w"]) == (10.0, 2.5)     # called a truck: its size
+    assert (sized[1][0]["l"], sized[1][0]["w"]) == (4.6, 1.9)
+    same = extent.relabel(dets, lg, lg[1][0] - 1, {"Bus or Truck": [10.0, 2.5]})
+    assert same[1][0] is dets[1][0]                                # class kept: box kept
     high = extent.relabel(dets, lg, lg[0][0] + 1)                 # above every logit: Sedan
     assert [b["class"] for d in high for b in d] == ["Sedan", "Pedestrian", "Sedan"]
+
+
+def test_class_sizes_are_the_medians_per_vehicle_class():
+    sizes = extent.class_sizes(["Sedan", "Sedan", "Sedan", "Bus or Truck", "Pedestrian"],
+                               [4.0, 5.0, 4.4, 10.0, 0.5], [1.8, 2.0, 1.9, 2.5, 0.5])
+    assert sizes == {"Sedan": [4.4, 1.9], "Bus or Truck": [10.0, 2.5]}
 
 
 def test_features_do_not_depend_on_the_chunk():

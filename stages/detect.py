@@ -143,7 +143,7 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
     too few of either."""
     from stages.detection import extent
 
-    sets, sizes = {}, {}
+    sets = {}
     for s in ("train", "val"):
         frames, rng, az, labels, dims = [], [], [], [], []
         for i, (cls, box) in enumerate(targets[s]):
@@ -155,13 +155,14 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
                     labels.append(CLASSES[c] == "Bus or Truck")
                     dims.append((CLASSES[c], *(float(v) * SCALES["size_m"] for v in box[j, 4:6])))
         sets[s] = (extent.features_at(z[s], axes, frames, rng, az), labels)
-        sizes[s] = extent.class_sizes(*zip(*dims)) if dims else {}
+        if s == "train":           # a relabelled box takes the train objects' size
+            sizes = extent.class_sizes(*zip(*dims)) if dims else {}
     model = extent.fit(*sets["train"])
     if model is None:
         return None
     val_auc = extent.auc(model, *sets["val"])
     return {**model, "val_auc": None if math.isnan(val_auc) else round(val_auc, 4),
-            "row_stats": stats.tolist(), "sizes": sizes["train"]}
+            "row_stats": stats.tolist(), "sizes": sizes}
 
 
 # ----------------------------------------------------------------------------- training

@@ -280,6 +280,114 @@ stages:
     - .pipeline/refs/align.json:
         cache: false
         persist: true
+  detect:
+    cmd: pipeline run --only detect -c params.yaml
+    params:
+    - params.yaml:
+      - detect
+      - captions
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/captions.py
+    - schemas/detect.py
+    - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
+    - stages/common/__init__.py
+    - stages/common/frames.py
+    - stages/common/inputs.py
+    - stages/common/jsonl.py
+    - stages/common/progress.py
+    - stages/detect.py
+    - stages/detection/__init__.py
+    - stages/detection/extent.py
+    - stages/detection/head.py
+    - stages/detection/metrics.py
+    - stages/kradar/__init__.py
+    - stages/kradar/zarr_io.py
+    - stages/nn/__init__.py
+    - stages/nn/align_head.py
+    - stages/nn/detr_head.py
+    - stages/nn/pooling.py
+    - stages/nn/projector.py
+    - stages/nn/radar_encoder.py
+    - stages/nn/resnet.py
+    - stages/training/__init__.py
+    - stages/training/checkpoint.py
+    - stages/training/data.py
+    - stages/training/ddp.py
+    - stages/training/job.py
+    - stages/training/optim.py
+    - stages/training/schedule.py
+    - stages/training/seed.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/project.json
+    - .pipeline/refs/align.json
+    outs:
+    - .pipeline/refs/detect.json:
+        cache: false
+        persist: true
+  detect_predict:
+    cmd: pipeline run --only detect_predict -c params.yaml
+    params:
+    - params.yaml:
+      - detect_predict
+      - captions
+    deps:
+    - artifacts/__init__.py
+    - artifacts/view.py
+    - schemas/__init__.py
+    - schemas/base.py
+    - schemas/captions.py
+    - schemas/detect.py
+    - schemas/detect_predict.py
+    - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/metrics.py
+    - stages/captioning/numbers.py
+    - stages/captioning/parse.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
+    - stages/common/__init__.py
+    - stages/common/frames.py
+    - stages/common/inputs.py
+    - stages/common/jsonl.py
+    - stages/common/progress.py
+    - stages/detect_predict.py
+    - stages/detection/__init__.py
+    - stages/detection/extent.py
+    - stages/detection/head.py
+    - stages/detection/metrics.py
+    - stages/detection/tokens.py
+    - stages/kradar/__init__.py
+    - stages/kradar/zarr_io.py
+    - stages/nn/__init__.py
+    - stages/nn/align_head.py
+    - stages/nn/detr_head.py
+    - stages/nn/pooling.py
+    - stages/nn/projector.py
+    - stages/nn/radar_encoder.py
+    - stages/nn/resnet.py
+    - stages/training/__init__.py
+    - stages/training/checkpoint.py
+    - stages/training/data.py
+    - stages/training/precision.py
+    - stages/vlm/__init__.py
+    - stages/vlm/features.py
+    - .pipeline/refs/ingest.json
+    - .pipeline/refs/project.json
+    - .pipeline/refs/align.json
+    - .pipeline/refs/detect.json
+    outs:
+    - .pipeline/refs/detect_predict.json:
+        cache: false
+        persist: true
   finetune:
     cmd: pipeline run --only finetune -c params.yaml
     params:
@@ -291,20 +399,30 @@ stages:
     - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
+    - schemas/detect.py
     - schemas/finetune.py
     - schemas/vlm.py
     - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/frames.py
     - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
+    - stages/detection/__init__.py
+    - stages/detection/head.py
+    - stages/detection/metrics.py
+    - stages/detection/tokens.py
     - stages/finetune.py
     - stages/kradar/__init__.py
     - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
     - stages/nn/camera_encoder.py
+    - stages/nn/detr_head.py
     - stages/nn/pooling.py
     - stages/nn/projector.py
     - stages/nn/radar_encoder.py
@@ -334,6 +452,7 @@ stages:
     - .pipeline/refs/captions.json
     - .pipeline/refs/align.json
     - .pipeline/refs/lm_prior.json
+    - .pipeline/refs/detect.json
     outs:
     - .pipeline/refs/finetune.json:
         cache: false
@@ -350,19 +469,29 @@ stages:
     - schemas/__init__.py
     - schemas/base.py
     - schemas/decode.py
+    - schemas/detect.py
     - schemas/vlm.py
     - stages/__init__.py
+    - stages/captioning/__init__.py
+    - stages/captioning/render.py
+    - stages/captioning/sectors.py
+    - stages/captioning/vocab.py
     - stages/common/__init__.py
     - stages/common/frames.py
     - stages/common/inputs.py
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/decode.py
+    - stages/detection/__init__.py
+    - stages/detection/head.py
+    - stages/detection/metrics.py
+    - stages/detection/tokens.py
     - stages/kradar/__init__.py
     - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
     - stages/nn/camera_encoder.py
+    - stages/nn/detr_head.py
     - stages/nn/pooling.py
     - stages/nn/projector.py
     - stages/nn/radar_encoder.py
@@ -388,6 +517,7 @@ stages:
     - .pipeline/refs/align.json
     - .pipeline/refs/finetune.json
     - .pipeline/refs/lm_prior.json
+    - .pipeline/refs/detect.json
     outs:
     - .pipeline/refs/decode.json:
         cache: false
@@ -429,6 +559,7 @@ stages:
     - .pipeline/refs/project.json
     - .pipeline/refs/captions.json
     - .pipeline/refs/decode.json
+    - .pipeline/refs/detect_predict.json
     outs:
     - .pipeline/refs/score.json:
         cache: false

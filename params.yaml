@@ -103,7 +103,7 @@ align:
   fov_max_abs_azimuth_deg: 53.0
 
 detect:                   # the set-prediction head on the Stage-1 encoder (docs/detection.md)
-  enabled: false          # true: train it and score it beside the captions (decisions 0190, 0192)
+  enabled: true           # train it and score it beside the captions; the demo's Stage 2 reads it (0190, 0233)
   features: pyramid       # map (layer4 cells) | tokens (pooled radar tokens) | pyramid (layer2-4) | fine (layer1-4)
   local: input            # none | stem | layer1 | input: the finer map the box read-out samples (decisions 0193, 0194)
   window: 7               # cells per side of the patch sampled around each reference (decision 0194)
@@ -168,14 +168,16 @@ lm_prior:
   workers: 2              # rendering processes; the corpus does not depend on it
 
 finetune:
-  encoder: radar          # radar | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch | radar_tuned (0215)
+  encoder: radar_detections  # the detect head's set predictions, a token per query (0233) | radar (the paper's:
+                          # the frozen Stage-1 tokens) | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch | radar_tuned (0215)
+  detection_tokens: 16    # radar_detections: the most confident queries, nearest first
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
-  lora_modules: qk        # the paper's q_proj, k_proj; attention: + v, o; all: + the MLP (0227)
+  lora_modules: null      # null: the encoder's own (radar_detections: all; else qk) | qk: the paper's q_proj, k_proj; attention: + v, o; all: + the MLP (0227)
   precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
   encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
-  epochs: 4               # chosen on the val caption loss (decision 0213)
+  epochs: null            # null: the encoder's own: radar_detections 12 (0233), else 4 (chosen on the val caption loss, 0213)
   batch_size: 16
   lr: 0.002
   projector_lr: null      # null: same as lr

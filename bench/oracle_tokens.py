@@ -121,7 +121,9 @@ def main() -> None:
     from stages.vlm.loading import load_vlm
     from stages.vlm.lora import load_adapter
 
-    pipe = Pipeline(overrides=args.sets, store=args.store)
+    # the paper's Stage 2 on the frozen Stage-1 tokens (LoRA q/k, 4 epochs unless -s says
+    # otherwise): the demo default reads the detection head instead (decision 0233)
+    pipe = Pipeline(overrides=["finetune.encoder=radar", *args.sets], store=args.store)
     cfg = pipe.loaded.config
     if cfg.finetune.encoder != "radar" or cfg.captions.format != "json":
         raise SystemExit("oracle_tokens needs finetune.encoder=radar and captions.format=json")

@@ -335,8 +335,9 @@ def table(
     variant: Annotated[Optional[list[str]], typer.Option(
         "--variant", help="NAME:key=value,key=value (repeatable; default: the paper's five "
                           "Table I configurations, the two ablations claims C6/C7 rest on "
-                          "(5ch-json-nonorm, 5ch-json-noalign), and the 5ch/66ch head "
-                          "columns from the detect stage).")] = None,
+                          "(5ch-json-nonorm, 5ch-json-noalign), the demo default's captioner on "
+                          "the head's set predictions (5ch-json-detections), and the 5ch/66ch "
+                          "head columns from the detect stage).")] = None,
     run_: Annotated[bool, typer.Option("--run", help="Compute missing variants through "
                                                      "`score` first.")] = False,
     out: Annotated[Path, typer.Option(help="Directory for table1.md, table1.json and "

@@ -165,6 +165,8 @@ def _format_errors(err: Any, model: type, origins: dict[str, str], source: str) 
             else:
                 hint = "valid keys here: " + ", ".join(siblings or [])
             lines.append(f"{where}: unknown config key '{key}' ({hint})")
+        elif not key:        # a check across sections: its message names the keys
+            lines.append(f"{where}: {e['msg'].removeprefix('Value error, ')}")
         else:
             got = e.get("input")
             shown = "" if isinstance(got, dict) else f" (got {got!r})"

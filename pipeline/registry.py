@@ -84,6 +84,14 @@ def _with_lm_prior(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
     return lambda cfg: names + (("lm_prior",) if _lm_prior_enabled(cfg) else ())
 
 
+def _captioner_inputs(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
+    """`names`, the LM prior when the VLM is the demo one, and the `detect` head when Stage 2
+    reads its set predictions (`finetune.encoder: radar_detections`)."""
+    with_prior = _with_lm_prior(*names)
+    return lambda cfg: with_prior(cfg) + (("detect",) if cfg.finetune.encoder
+                                          == "radar_detections" else ())
+
+
 def _siglip_prior_enabled(cfg: PipelineConfig) -> bool:
     # A pretrained SigLIP from a local path needs no demo stand-in (paper profile).
     return cfg.siglip_prior.enabled and cfg.teacher.model_path is None
@@ -172,10 +180,10 @@ STAGES: tuple[StageSpec, ...] = (
               enabled=lambda cfg: cfg.detect.enabled, extra_sections=("captions",),
               reads=_splits("val", "test")),
     StageSpec("finetune", "stages.finetune",
-              _with_lm_prior("ingest", "project", "captions", "align"), extra_sections=("vlm",),
+              _captioner_inputs("ingest", "project", "captions", "align"), extra_sections=("vlm",),
               reads=_splits(*TRAIN_VAL)),
     StageSpec("decode", "stages.decode",
-              _with_lm_prior("ingest", "project", "captions", "align", "finetune"),
+              _captioner_inputs("ingest", "project", "captions", "align", "finetune"),
               extra_sections=("vlm",), reads=lambda cfg: tuple(cfg.decode.splits)),
     # The prior baseline is the modal train caption; the rest is the scored split (val or test).
     StageSpec("score", "stages.score", _score_inputs,

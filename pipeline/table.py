@@ -55,6 +55,10 @@ PAPER_VARIANTS: tuple[Variant, ...] = (
     Variant("5ch-json-noalign", ("finetune.encoder=radar_scratch", "project.channels=5",
                                  "captions.format=json", *_AVG, _LN),
             "5ch JSON, avg pool, radar encoder trained from scratch in Stage 2 (no Stage 1)"),
+    # Beyond the paper: the demo default, Stage 2 on the head's set predictions (decision 0233).
+    Variant("5ch-json-detections", ("finetune.encoder=radar_detections", "project.channels=5",
+                                    "captions.format=json", *_AVG, _LN, "detect.enabled=true"),
+            "5ch JSON, Stage 2 reading the detection head's set predictions (beyond the paper)"),
 )
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from .align import AlignConfig
 from .base import Section
@@ -38,3 +38,11 @@ class PipelineConfig(Section):
     finetune: FinetuneConfig = Field(default_factory=FinetuneConfig)
     decode: DecodeConfig = Field(default_factory=DecodeConfig)
     score: ScoreConfig = Field(default_factory=ScoreConfig)
+
+    @model_validator(mode="after")
+    def _detections_need_the_head(self) -> "PipelineConfig":
+        if self.finetune.encoder == "radar_detections" and not self.detect.enabled:
+            raise ValueError("finetune.encoder=radar_detections reads the detect stage's head, "
+                             "which detect.enabled=false turns off: set detect.enabled=true "
+                             "(or another finetune.encoder)")
+        return self

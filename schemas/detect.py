@@ -15,9 +15,9 @@ Weight = Annotated[float, Field(gt=0, le=1000)]     # loss weights
 
 
 class DetectConfig(Section):
-    # Off in the demo by default (decisions 0190, 0192; 0193 has the val figures vs the VLM);
-    # the test profile and `pipeline table`'s head columns enable it.
-    enabled: bool = False
+    # On: the demo's Stage 2 reads the head's set predictions (`finetune.encoder:
+    # radar_detections`, decision 0233), and `score` reports the head beside the captions.
+    enabled: bool = True
     # Memory the head attends to: map = layer4 cells before pooling; tokens = the pooled radar
     # tokens the VLM sees (before the projector); pyramid = layer2 + layer3 + layer4 cells; fine =
     # layer1 + the pyramid (layer1 has 4x layer2's cells: finer reference points).

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from .base import (BatchSize, Epochs, Fraction, ImageSize, LearningRate, Outputs, Precision, Procs, Section,
                    Seed, Steps)
@@ -13,22 +13,28 @@ class FinetuneConfig(Section):
     # radar: the frozen Stage 1 encoder; camera: the paper's unfrozen camera baseline;
     # radar_scratch: Stage 1's radar encoder untrained, trained end to end here (no alignment);
     # radar_tuned: Stage 1's aligned encoder and projector as the start, trained on here (beyond
-    # the paper, which freezes it; decision 0215)
-    encoder: Literal["radar", "camera", "radar_scratch", "radar_tuned"] = "radar"
+    # the paper, which freezes it; decision 0215); radar_detections: the frozen `detect` head's
+    # set predictions over the Stage-1 encoder, one token per query (needs detect.enabled;
+    # decision 0233)
+    encoder: Literal["radar", "camera", "radar_scratch", "radar_tuned",
+                     "radar_detections"] = "radar_detections"
+    # radar_detections: how many of the head's queries become tokens (the most confident)
+    detection_tokens: int = Field(16, ge=1, le=4096)
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)
     lora_dropout: float = Field(0.0, ge=0, lt=1)
     # which projections of the LM's layers get LoRA: qk = the paper's q_proj, k_proj;
-    # attention = + v_proj, o_proj; all = + the MLP (decision 0227)
-    lora_modules: Literal["qk", "attention", "all"] = "qk"
+    # attention = + v_proj, o_proj; all = + the MLP (decision 0227); None = the encoder's own
+    # (ENCODER_DEFAULTS)
+    lora_modules: Literal["qk", "attention", "all"] | None = None
     # float32: the demo LM (H = 128) trains 0.90x as fast under bf16 autocast (decision 0201);
     # auto: bf16 where the hardware has bf16 units. A bf16/fp16 `vlm.dtype` autocasts regardless.
     precision: Precision = "float32"
     # The trainable encoder of the camera / radar_scratch baselines under bf16 autocast (the LM
     # stays at `precision`): a ResNet-18 forward+backward is ~4x faster in bf16 on AMX.
     encoder_precision: Precision = "float32"
-    epochs: Epochs = 4  # demo: chosen by the val caption loss (decision 0213)
+    epochs: Epochs | None = None  # None = the encoder's own (ENCODER_DEFAULTS)
     batch_size: BatchSize = 16  # global batch (split over nproc ranks)
     lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4
     # projector (+ camera encoder); None = lr (decision 0085)
@@ -45,6 +51,25 @@ class FinetuneConfig(Section):
     camera_size: tuple[ImageSize, ImageSize] = (96, 192)
     seed: Seed = 0
     nproc: Procs = 1
+
+    @model_validator(mode="before")
+    @classmethod
+    def _encoder_defaults(cls, data):
+        """An unset (None) `epochs` / `lora_modules` takes the encoder's own default, so the
+        validated config, and the recipe key, always holds the value trained with."""
+        if isinstance(data, dict):
+            own = ENCODER_DEFAULTS.get(data.get("encoder") or cls.model_fields["encoder"].default,
+                                       PAPER_STAGE2)
+            data = {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
+        return data
+
+
+# Stage 2's recipe per encoder where it is not set. The paper's: LoRA on q/k, 4 epochs (chosen
+# on the frozen encoder's val caption loss, decision 0213). The head's statements are copied
+# into the caption only with LoRA on every projection (decision 0232), and their val figures
+# improve up to 12 epochs (decision 0233).
+PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk"}
+ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all"}}
 
 
 class FinetuneOutputs(Outputs):

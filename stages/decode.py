@@ -33,6 +33,7 @@ class Inputs(TypedDict):
     align: Artifact
     finetune: Artifact
     lm_prior: NotRequired[Artifact]
+    detect: NotRequired[Artifact]
 
 
 def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
@@ -131,6 +132,16 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
         features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors",
                                       precision))
+    elif ft_config["encoder"] == "radar_detections":    # the frozen detect head's statements
+        from stages.detection.tokens import detection_tokens
+
+        encoder, frames = detection_tokens(inputs["detect"], inputs["align"],
+                                           inputs["project"].path, frame_ids,
+                                           ft_config["n_tokens"])
+        norm = json.loads((align_dir / "config.json").read_text()).get(
+            "projector", {}).get("output_norm", "layernorm")
+        projector = Projector(encoder.dim, vlm.hidden_size, norm)
+        features = encode(encoder, frames, "decode: reading the detection head")
     elif ft_config["encoder"] in END_TO_END_RADAR:  # trained in Stage 2 (from scratch / tuned)
         from stages.training.checkpoint import build_align_modules
         from stages.training.data import RadarFrames, load_stats

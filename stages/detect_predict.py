@@ -35,14 +35,12 @@ from pathlib import Path
 
 from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
-from schemas.detect import DetectConfig
 from schemas.detect_predict import DetectPredictConfig
 from stages.common.frames import read_frames
 from stages.detection import extent
-from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, Memory, build_head,
-                                   caption_text, check_objects, load_encoder, one_thread,
-                                   power_stats, predict, radar_axes, radar_frame_ids, radar_set,
-                                   radar_stats, suppress, trainable)
+from stages.detection.head import (CLASSES, CONFIG_FILE, Memory, caption_text,
+                                   check_objects, one_thread, predict, radar_axes,
+                                   radar_frame_ids, radar_set, radar_stats, suppress)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -180,23 +178,6 @@ def frame_truck_logits(model: dict, dets: list[list[dict]], memory: Memory, head
     return extent.vehicle_logits(model, dets, z, radar_axes(memory.radar))
 
 
-def load_head(detect: Artifact, align: Artifact, radar):
-    """(encoder, head, head config) of a `detect` artifact over its `align` encoder, for the
-    geometry of `radar` (a RadarFrames set)."""
-    from safetensors.torch import load_file
-
-    saved = json.loads(detect.file(CONFIG_FILE).read_text())
-    if saved.get("align_key") not in (None, align.key):
-        raise ValueError(f"{detect.file(CONFIG_FILE)}: the head was trained on align "
-                         f"{saved['align_key'][:12]}, not on this run's {align.key[:12]}")
-    cfg = DetectConfig.model_validate(saved["detect"])
-    encoder = load_encoder(align.path)
-    head = build_head(cfg, encoder, tuple(radar.frame_shape[1:]), radar_axes(radar),
-                      power_stats(radar_stats(align.path)))
-    trainable(cfg, encoder, head).load_state_dict(load_file(str(detect.file(HEAD_FILE))))
-    return encoder, head, cfg
-
-
 def run(cfg: DetectPredictConfig, inputs: Inputs, out: Path, scratch: Path, *,
         captions: CaptionsConfig) -> dict:
     with one_thread():           # features and prediction alike (decision 0192)
@@ -207,6 +188,7 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
          captions: CaptionsConfig) -> dict:
     from stages.common.jsonl import write_jsonl
     from stages.detection.metrics import evaluate
+    from stages.detection.tokens import load_head
     from stages.training.checkpoint import write_json_atomic
     from stages.training.data import bad_frames, usable
 

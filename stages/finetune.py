@@ -6,7 +6,8 @@ Camera baseline (`encoder: camera`): a camera ResNet-18 trained end to end with 
 no Stage 1. `encoder: radar_scratch` is the same for radar: the Stage 1 architecture (from the
 align config) with fresh weights, trained end to end in Stage 2 (the paper's "without alignment"
 ablation, claim C7); `encoder: radar_tuned` starts it, and the projector, from Stage 1's weights
-(beyond the paper). Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
+(beyond the paper). `encoder: radar_detections` reads the frozen `detect` head's set predictions,
+one token per query, through a fresh projector (stages/detection/tokens.py; decision 0233). Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
 gradients averaged over ranks after each backward.
 
 Because the radar encoder is frozen, its tokens are computed once per frame (cached in scratch)
@@ -39,6 +40,7 @@ class Inputs(TypedDict):
     captions: Annotated[Artifact, Reads("train", "val")]
     align: Artifact
     lm_prior: NotRequired[Artifact]
+    detect: NotRequired[Artifact]
 
 
 def run(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
@@ -94,6 +96,15 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
             job["val_features"] = str(encode_radar(inputs, job["val_frame_ids"],
                                                    scratch / "features_val.safetensors",
                                                    precision))
+    elif cfg.encoder == "radar_detections":
+        from stages.detection.tokens import encode_detections
+
+        job["features"] = str(encode_detections(inputs, job["frame_ids"], cfg.detection_tokens,
+                                                scratch / "detections.safetensors"))
+        if val:
+            job["val_features"] = str(encode_detections(
+                inputs, job["val_frame_ids"], cfg.detection_tokens,
+                scratch / "detections_val.safetensors"))
     elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -133,6 +144,10 @@ def build_captioner(job: dict, trainable: bool):
     if cfg["encoder"] == "radar":
         _, projector, _ = load_align(Path(job["align_dir"]))   # Stage 1 init
         encoder, n_tokens = None, int(projector_tokens(job))
+    elif cfg["encoder"] == "radar_detections":  # a fresh projector from the head's statements
+        torch.manual_seed(cfg["seed"])
+        n_tokens, dim = projector_tokens(job, with_dim=True)
+        encoder, projector = None, Projector(dim, vlm["hidden_size"], norm)
     elif cfg["encoder"] == "radar_scratch":  # Stage 1's architecture, fresh weights
         from stages.training.checkpoint import build_align_modules
 
@@ -154,11 +169,13 @@ def build_captioner(job: dict, trainable: bool):
     return captioner.to(device()), tok
 
 
-def projector_tokens(job: dict) -> int:
+def projector_tokens(job: dict, with_dim: bool = False):
+    """The number of cached tokens per frame (and their width)."""
     from safetensors import safe_open
 
     with safe_open(job["features"], framework="pt") as f:
-        return f.get_slice("tokens").get_shape()[1]
+        shape = f.get_slice("tokens").get_shape()
+    return (shape[1], shape[2]) if with_dim else shape[1]
 
 
 def train_job(job: dict) -> dict:
@@ -296,7 +313,7 @@ def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str, tok):
     targets = [target_ids(tok, c) for c in job.get(f"{prefix}captions", [])]
     if not targets:
         return None, []
-    if cfg.encoder == "radar":
+    if cfg.encoder in ("radar", "radar_detections"):
         from safetensors.torch import load_file
 
         feats = load_file(job[f"{prefix}features"])["tokens"]

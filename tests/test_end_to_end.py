@@ -60,7 +60,9 @@ def test_stage_inputs_are_what_the_runner_hands_a_stage(first_run):
 
     store, _ = first_run
     inputs = api.Pipeline("test", store=store).stage_inputs("decode")
-    assert set(inputs) == {"ingest", "project", "captions", "align", "finetune", "lm_prior"}
+    # the head too: the test profile's Stage 2 reads its set predictions (decision 0233)
+    assert set(inputs) == {"ingest", "project", "captions", "align", "finetune", "lm_prior",
+                           "detect"}
     assert set(inputs["ingest"].parts) == {"5", "18", "38"}   # not the train sequences 1, 2
     assert inputs["ingest"].roots and all(r.is_dir() for r in inputs["ingest"].roots)
 

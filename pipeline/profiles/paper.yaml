@@ -45,6 +45,7 @@ align:
   workers: 4
 
 detect:
+  enabled: false  # the paper has no head; true trains it on the full-geometry features
   local: layer1   # stride 4 (64 x 27 cells, 1.85 m x 4 deg as the demo's stem map); conv1's
                   # 128 x 54 x 64 map would be 1.7 MB a frame in the frozen cache (decision 0193),
                   # `input` and window 7 (the demo default, decision 0194) are unmeasured here
@@ -55,7 +56,8 @@ detect:
   nproc: 1
 
 finetune:
-  encoder: radar
+  encoder: radar        # the paper's Stage 2: the frozen Stage-1 tokens, LoRA on q/k
+  lora_modules: qk
   lora_r: 16
   epochs: 3
   batch_size: 8

@@ -2,5 +2,5 @@
 trains on raw frames rather than reading cached Stage 1 tokens."""
 
 SENSOR_OF_ENCODER = {"radar": "radar", "radar_scratch": "radar", "radar_tuned": "radar",
-                     "camera": "camera"}
+                     "camera": "camera", "radar_detections": "radar"}
 END_TO_END_RADAR = ("radar_scratch", "radar_tuned")   # fresh / Stage 1 weights, trained here

@@ -21,7 +21,8 @@ from pipeline.registry import DEFAULT_TABLE
 from stages.common.inputs import Reads, declared_inputs
 
 PROFILES = ["demo", "paper", "test"]
-SWITCHES = [[], ["detect.enabled=true"], ["detect.enabled=false"], ["lm_prior.vision=true"],
+SWITCHES = [[], ["detect.enabled=true"], ["detect.enabled=false", "finetune.encoder=radar"],
+            ["detect.enabled=true", "finetune.encoder=radar_detections"], ["lm_prior.vision=true"],
             ["score.split=val", "detect.enabled=true"], ["siglip_prior.enabled=false"],
             ["lm_prior.enabled=false"]]
 ENTRY_POINTS = ("run", "partitions", "run_partition", "run_partitions", "finalize")

@@ -156,12 +156,14 @@ def test_sweep_sequences_change_no_training_key(tmp_path):
     from pipeline.registry import DEFAULT_TABLE as table
 
     hasher = CodeHasher(tmp_path / "code.json")
-    base = load_config("test").config
-    req = SweepRequest("fog", [200.0], config=Path("test"), table=table)
+    # the paper's Stage 2, which does not read the head, so that the head can stay out
+    paper = ["finetune.encoder=radar"]
+    base = load_config("test", paper).config
+    req = SweepRequest("fog", [200.0], config=Path("test"), sets=paper, table=table)
     sets, ids = level_sets(req, base, 200.0, [38, 18], head=False)
     assert sorted(ids) == [18, 38] and len(set(ids.values())) == 2
     assert ids[38] == sequence_id("fog", 200.0, 38) != sequence_id("fog", 100.0, 38)
-    level = load_config("test", sets).config
+    level = load_config("test", [*paper, *sets]).config
     assert sorted(level.ingest.split.test) == sorted(ids.values())
     a, b = plan(base, table, hasher), plan(level, table, hasher)
     for name in a:
@@ -178,8 +180,22 @@ def test_sweep_sequences_change_no_training_key(tmp_path):
             assert a[name].sequences[seq] == b[name].sequences[seq], (name, seq)
     # a second level's scenes do not touch the first level's sequence keys
     sets2, ids2 = level_sets(req, level, 100.0, [38], head=False)
-    two = plan(load_config("test", [*sets, *sets2[:1]]).config, table, hasher)
+    two = plan(load_config("test", [*paper, *sets, *sets2[:1]]).config, table, hasher)
     assert two["simulate"].sequences[ids[38]] == b["simulate"].sequences[ids[38]]
+
+
+def test_a_head_stage2_reads_stays_on_in_a_level():
+    """With Stage 2 on the head's set predictions (the demo default), a level cannot turn the
+    head off: its config would be refused (and decode would lose its input)."""
+    from pipeline.config import load_config
+    from pipeline.registry import DEFAULT_TABLE as table
+
+    base = load_config("test").config
+    assert base.finetune.encoder == "radar_detections"
+    req = SweepRequest("fog", [200.0], config=Path("test"), table=table)
+    sets, _ = level_sets(req, base, 200.0, [38], head=False)
+    assert "detect.enabled=false" not in sets
+    assert load_config("test", sets).config.detect.enabled
 
 
 def test_routes_refuse_trained_on_sequences():

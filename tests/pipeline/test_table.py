@@ -110,7 +110,7 @@ def test_split_and_parse_variants():
             parse_variant(bad)
     assert [v.name for v in PAPER_VARIANTS] == ["camera", "5ch-prose", "66ch-prose",
                                                 "5ch-json", "5ch-json-xattn", "5ch-json-nonorm",
-                                                "5ch-json-noalign"]
+                                                "5ch-json-noalign", "5ch-json-detections"]
     assert "teacher.grid=[8,4]" in PAPER_VARIANTS[4].overrides
 
 
@@ -122,26 +122,27 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
     for v in PAPER_VARIANTS:
         cfg = load_config(None, list(v.overrides), model=table.config_model).config
         assert cfg.captions.format in ("json", "prose")
-    # Spelling out the demo defaults changes no key: 5ch-json is the plain demo run (plus the
-    # detection head, which only adds `detect` + `detect_predict` and changes `score`).
+    # Spelling out the demo defaults changes no key: 5ch-json-detections is the plain demo run,
+    # and 5ch-json (the paper's Stage 2) shares everything with it up to the head.
     from artifacts.codehash import CodeHasher
     from pipeline.plan import plan
 
     hasher = CodeHasher(tmp_path / "code.json")
     keys = [{n: p.key for n, p in plan(load_config(None, sets, model=table.config_model).config,
                                         table, hasher).items()}
-            for sets in ([], list(PAPER_VARIANTS[3].overrides))]
-    head = ("detect", "detect_predict")
-    upstream = [{n: k for n, k in ks.items() if n not in (*head, "score")} for ks in keys]
-    assert upstream[0] == upstream[1]
-    assert all(h in keys[1] and h not in keys[0] for h in head)
+            for sets in ([], list(PAPER_VARIANTS[7].overrides), list(PAPER_VARIANTS[3].overrides))]
+    assert keys[0] == keys[1]
+    stage2 = ("finetune", "decode", "score")
+    assert ({n: k for n, k in keys[0].items() if n not in stage2}
+            == {n: k for n, k in keys[2].items() if n not in stage2})
+    assert all(keys[0][n] != keys[2][n] for n in stage2)
     xattn = load_config(None, list(PAPER_VARIANTS[4].overrides), model=table.config_model)
     assert (xattn.config.align.pool, tuple(xattn.config.teacher.grid)) == ("xattn", (8, 4))
     assert TableRequest(sets=["a.b=1"], store=Store("/tmp/s")).run_command(
         PAPER_VARIANTS[4]).endswith("-s align.pool=xattn -s 'teacher.grid=[8,4]' -s "
                                     "align.output_norm=layernorm --store /tmp/s")
     nonorm, noalign = (load_config(None, list(v.overrides), model=table.config_model).config
-                       for v in PAPER_VARIANTS[5:])
+                       for v in PAPER_VARIANTS[5:7])
     assert nonorm.align.output_norm == "none" and noalign.finetune.encoder == "radar_scratch"
 
 

@@ -223,10 +223,11 @@ def test_finetuning_the_encoder_changes_it(detect_small, tmp_path):
     # detect_predict predicts with the tuned encoder, not align's
     head = Artifact("detect", "d" * 64, out, {"outputs": outputs})
     from stages.detection.head import radar_set, radar_stats
+    from stages.detection.tokens import load_head
 
     radar = radar_set(detect_small["project"].path, ["3/00000"],
                       radar_stats(detect_small["align"].path))
-    used, _, _ = detect_predict.load_head(head, detect_small["align"], radar)
+    used, _, _ = load_head(head, detect_small["align"], radar)
     assert torch.equal(used.state_dict()[key], tuned[f"encoder.{key}"])
 
 

@@ -37,7 +37,9 @@ def stage_inputs(tiny_vlm):
 
 
 def _cfg(**kw):
-    return FinetuneConfig(**{"epochs": 2, "batch_size": 8, "lr": 3e-3, "lora_r": 4, **kw})
+    # the paper's Stage 2 (the frozen Stage-1 tokens); radar_detections: test_detection_tokens.py
+    return FinetuneConfig(**{"encoder": "radar", "epochs": 2, "batch_size": 8, "lr": 3e-3,
+                             "lora_r": 4, **kw})
 
 
 def test_finetune_then_decode(stage_inputs):

@@ -1,0 +1,134 @@
+"""Stage 2's radar tokens as the detection head's set predictions (`finetune.encoder:
+radar_detections`; decision 0233).
+
+The paper's tokens are 16 cells of the Stage-1 grid; a captioner must find each object in them by
+content, and at the demo's scale none learns to (decisions 0214-0232). Here the tokens are the
+frozen `detect` head's queries instead, one *statement* per query: its class probabilities
+(with no-object), its box numbers (range, azimuth, x, y, l, w, sin/cos heading, normalised as the
+head predicts them) and "tent" codes of its range and azimuth, all scaled by its object
+probability. The `n` most confident queries are kept, nearest first, as the GT captions list
+objects. Decision 0232 measured that the demo's Stage 2 copies positions stated one object per
+token (val azimuth 2.5 deg with LoRA on every projection); this puts the head's positions (2 deg
+on val) in that form. Decision 0233 has the val figures of the variants (sine-cosine features
+instead of tent codes, no scaling: the same val loss).
+
+`DetectionTokens` is the frozen encoder + head as one module from standardised radar frames to
+tokens, so that Stage 2 caches them like the Stage-1 tokens and the swap test substitutes the
+radar input in front of it as for any encoder.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from stages.detection.head import (CONFIG_FILE, HEAD_FILE, SCALES, build_head, load_encoder,
+                                   memory_levels, power_stats, radar_axes, radar_set, radar_stats,
+                                   trainable)
+
+# Range and azimuth are also given as "tent" codes: weights on nodes every RANGE_STEP_M metres and
+# AZIMUTH_STEP_DEG degrees, interpolated linearly between the two nearest (sum 1), so a position
+# is a blend of two learned directions after the projector, as decision 0232's oracle tokens
+# state bins, with the sub-node offset kept.
+RANGE_STEP_M, AZIMUTH_STEP_DEG = 4.0, 4.0
+RANGE_NODES = int(SCALES["range_m"] // RANGE_STEP_M) + 1                        # 0 .. 80 m
+AZIMUTH_NODES = 2 * math.ceil(SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + 1     # -56 .. 56 deg
+
+
+def statements(logits: Tensor, boxes: Tensor, n: int) -> Tensor:
+    """(B, n, D) tokens from the head's last-layer (logits (B, Q, K+1), boxes (B, Q, 8)): the
+    `n` queries with the highest object probability, ordered by predicted range (nearest first);
+    each [K+1 class probabilities, 8 box numbers, the range's and the azimuth's tent codes],
+    scaled by the query's object probability: a query the head calls no object is a near-zero
+    token, as the oracle's absent objects are (decision 0232)."""
+    prob = logits.float().softmax(-1)
+    boxes = boxes.float()
+    n = min(n, prob.shape[1])
+    top = (1 - prob[..., -1]).topk(n, dim=1).indices                      # (B, n)
+    top = top.gather(1, boxes[..., 0].gather(1, top).argsort(dim=1))      # nearest first
+    p = prob.gather(1, top.unsqueeze(-1).expand(-1, -1, prob.shape[-1]))
+    b = boxes.gather(1, top.unsqueeze(-1).expand(-1, -1, boxes.shape[-1]))
+    rng = tent(b[..., 0] * (SCALES["range_m"] / RANGE_STEP_M), RANGE_NODES)
+    az = tent(b[..., 1] * (SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + AZIMUTH_NODES // 2,
+              AZIMUTH_NODES)
+    return torch.cat([p, b, rng, az], -1) * (1 - p[..., -1:])
+
+
+def tent(position: Tensor, nodes: int) -> Tensor:
+    """(..., nodes) weights of `position` (in node units, clamped to [0, nodes - 1]) on its two
+    nearest nodes, linear in the distance to each."""
+    pos = position.clamp(0, nodes - 1).unsqueeze(-1)
+    return (1 - (pos - torch.arange(nodes, device=pos.device)).abs()).clamp(min=0)
+
+
+def token_dim(n_classes: int) -> int:
+    return n_classes + 1 + 8 + RANGE_NODES + AZIMUTH_NODES
+
+
+class DetectionTokens(nn.Module):
+    """Frozen Stage-1 encoder + `detect` head: (B, C, h, w) standardised radar frames ->
+    (B, n_tokens, token_dim) statements."""
+
+    def __init__(self, encoder: nn.Module, head: nn.Module, features: str, local: str,
+                 n_tokens: int) -> None:
+        super().__init__()
+        self.encoder, self.head = encoder, head
+        self.features, self.local, self.n_tokens = features, local, n_tokens
+        self.requires_grad_(False)
+        self.eval()
+
+    @property
+    def dim(self) -> int:
+        return token_dim(self.head.n_classes)
+
+    def forward(self, x: Tensor) -> Tensor:
+        logits, boxes = self.head(memory_levels(self.encoder, x, self.features,
+                                                self.local))["layers"][-1]
+        return statements(logits, boxes, self.n_tokens)
+
+
+def load_head(detect, align, radar):
+    """(encoder, head, head config) of a `detect` artifact over its `align` encoder, for the
+    geometry of `radar` (a RadarFrames set); a head trained on another align is refused."""
+    from safetensors.torch import load_file
+
+    from schemas.detect import DetectConfig
+
+    saved = json.loads(detect.file(CONFIG_FILE).read_text())
+    if saved.get("align_key") not in (None, align.key):
+        raise ValueError(f"{detect.file(CONFIG_FILE)}: the head was trained on align "
+                         f"{saved['align_key'][:12]}, not on this run's {align.key[:12]}")
+    cfg = DetectConfig.model_validate(saved["detect"])
+    encoder = load_encoder(align.path)
+    head = build_head(cfg, encoder, tuple(radar.frame_shape[1:]), radar_axes(radar),
+                      power_stats(radar_stats(align.path)))
+    trainable(cfg, encoder, head).load_state_dict(load_file(str(detect.file(HEAD_FILE))))
+    return encoder, head, cfg
+
+
+def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
+                     n_tokens: int):
+    """(DetectionTokens, the radar frames of `frame_ids` standardised as the head was trained)."""
+    radar = radar_set(Path(project_dir), frame_ids, radar_stats(align.path))
+    encoder, head, cfg = load_head(detect, align, radar)
+    return DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens), radar
+
+
+def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path) -> Path:
+    """The statement tokens (N, n_tokens, D) of `frame_ids` (`inputs`: the stage's artifacts,
+    with `detect`, `align` and `project`), computed once into `cache` (fp32: the head was
+    trained in it)."""
+    if cache.is_file():
+        return cache
+    from stages.training.checkpoint import save_tensors_atomic
+    from stages.vlm.features import encode
+
+    module, frames = detection_tokens(inputs["detect"], inputs["align"], inputs["project"].path,
+                                      frame_ids, n_tokens)
+    tokens = encode(module, frames, "reading the detection head")
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    save_tensors_atomic(cache, {"tokens": tokens})
+    return cache

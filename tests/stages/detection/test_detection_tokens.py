@@ -1,0 +1,176 @@
+"""Stage 2 on the detection head's set predictions (`finetune.encoder: radar_detections`,
+stages/detection/tokens.py; decision 0233)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from artifacts.view import Artifact
+from schemas.captions import CaptionsConfig
+from schemas.detect import DetectConfig
+from stages.detection.head import CLASSES, Memory, predict, radar_set, radar_stats
+from stages.detection.tokens import (AZIMUTH_NODES, RANGE_NODES, detection_tokens, statements,
+                                    tent, token_dim)
+
+SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3,
+             nproc=1)
+K = len(CLASSES)
+
+
+def test_statements_are_the_most_confident_queries_nearest_first():
+    logits = torch.full((1, 5, K + 1), -4.0)
+    no_object = torch.tensor([3.0, -3.0, 0.0, -2.0, 5.0])   # object-like: 1, 3, 2 (then 0, 4)
+    logits[0, :, -1] = no_object
+    logits[0, :, 0] = 0.0
+    boxes = torch.zeros(1, 5, 8)
+    boxes[0, :, 0] = torch.tensor([0.1, 0.5, 0.3, 0.2, 0.05])     # range / 80
+    boxes[0, :, 1] = torch.tensor([0.0, -0.4, 0.2, 0.6, 0.0])     # azimuth / 53
+    tok = statements(logits, boxes, 3)
+    assert tok.shape == (1, 3, token_dim(K)) == (1, 3, K + 1 + 8 + RANGE_NODES + AZIMUTH_NODES)
+    # queries 1, 2, 3 are kept (not 0 or 4, the least object-like), ordered by range: 3, 2, 1;
+    # each token is scaled by its object probability (a non-object is a near-zero token)
+    probs = logits.softmax(-1)[0]
+    kept = [3, 2, 1]
+    obj = 1 - probs[kept, -1]
+    assert torch.allclose(tok[0, :, K + 1], torch.tensor([0.2, 0.3, 0.5]) * obj)
+    assert torch.allclose(tok[0, :, K + 2], torch.tensor([0.6, 0.2, -0.4]) * obj)
+    assert torch.allclose(tok[0, :, :K + 1], probs[kept] * obj[:, None])
+    # the tent codes (each sums to 1 before the scaling): 0.2 * 80 = 16 m, on the 4 m node 4;
+    # 0.6 * 53 = 31.8 deg, 0.95 of the way from node 7 (28 deg) to node 8 past the centre
+    rng = tok[0, 0, K + 9:K + 9 + RANGE_NODES] / obj[0]
+    az = tok[0, 0, K + 9 + RANGE_NODES:] / obj[0]
+    assert rng[4] == pytest.approx(1.0) and float(rng.sum()) == pytest.approx(1.0)
+    centre = AZIMUTH_NODES // 2
+    assert az[centre + 7] == pytest.approx(0.05, abs=1e-5)
+    assert az[centre + 8] == pytest.approx(0.95, abs=1e-5)
+    # asking for more tokens than queries gives every query
+    assert statements(logits, boxes, 9).shape[1] == 5
+
+
+def test_tent_codes_interpolate_and_clamp():
+    codes = tent(torch.tensor([2.25, -1.0, 100.0]), 5)
+    assert codes.tolist() == [[0, 0, 0.75, 0.25, 0], [1, 0, 0, 0, 0], [0, 0, 0, 0, 1]]
+    # the code is linear in the position: its weighted node index gives the position back
+    pos = torch.linspace(0, 4, 17)
+    assert torch.allclose((tent(pos, 5) * torch.arange(5.0)).sum(-1), pos)
+
+
+def _trained_head(arts, root):
+    from stages import detect
+
+    out, scratch = root / "det-out", root / "det-scratch"
+    out.mkdir()
+    scratch.mkdir()
+    trained = detect.run(DetectConfig(epochs=2, **SMALL), arts, out, scratch,
+                         captions=CaptionsConfig())
+    return Artifact("detect", "d" * 64, out, {"outputs": trained})
+
+
+def test_tokens_state_the_heads_detections(detect_small, tmp_path):
+    head = _trained_head(detect_small, tmp_path)
+    ids = [f"3/{i:05d}" for i in range(12)]
+    module, frames = detection_tokens(head, detect_small["align"],
+                                      detect_small["project"].path, ids, 4)
+    with torch.no_grad():
+        tok = module(torch.stack([frames[i] for i in range(len(ids))]))
+    assert tok.shape == (12, 4, module.dim)
+    # each token is one of the detections detect_predict writes, in metres and degrees
+    memory = Memory(radar_set(detect_small["project"].path, ids,
+                              radar_stats(detect_small["align"].path)),
+                    module.encoder, module.features, 8, True, "val", module.local)
+    dets = predict(module.head, memory, 8)
+    for frame_tok, frame_dets in zip(tok, dets):
+        obj = frame_tok[:, K + 9:K + 9 + RANGE_NODES].sum(-1)   # a tent code sums to 1
+        frame_tok = frame_tok / obj[:, None]
+        ranges = frame_tok[:, K + 1] * 80.0
+        assert (ranges[1:] >= ranges[:-1]).all()                     # nearest first
+        for r, a in zip(ranges.tolist(), (frame_tok[:, K + 2] * 53.0).tolist()):
+            assert min(abs(r - d["range_m"]) + abs(a - d["azimuth_deg"])
+                       for d in frame_dets) < 0.01
+    # the swap test's zero input gives other statements
+    with torch.no_grad():
+        zeros = module(torch.zeros(2, *frames[0].shape))
+    assert not torch.allclose(zeros, tok[:2])
+
+
+def captions_for(ingest: Artifact, root) -> Artifact:
+    """A `captions` artifact of the ingest frames' JSON captions (as `captions` builds them)."""
+    from stages.captioning import render
+
+    root.mkdir(parents=True)
+    rows = []
+    for line in (ingest.path / "frames.jsonl").read_text().splitlines():
+        rec = json.loads(line)
+        count, objs = render.select(rec["objects"], top_k=4)
+        rows.append(json.dumps({"frame_id": rec["frame_id"], "seq": rec["seq"],
+                                "split": rec["split"], "weather": rec["weather"],
+                                "json": render.json_caption(count, objs),
+                                "n_objects": count}) + "\n")
+    (root / "captions.jsonl").write_text("".join(rows))
+    return Artifact("captions", "c" * 64, root, {"outputs": {"format": "json",
+                                                             "n_frames": len(rows)}})
+
+
+def test_finetune_and_decode_read_the_head(detect_small, tmp_path):
+    """encoder: radar_detections end to end: a fresh projector over the head's statements,
+    trained in finetune; decode reads the head itself (and swaps its radar input)."""
+    from schemas.decode import DecodeConfig
+    from schemas.finetune import FinetuneConfig
+    from schemas.lm_prior import LmPriorConfig
+    from schemas.vlm import VlmConfig
+    from stages import decode, finetune, lm_prior
+
+    vlm = VlmConfig(hidden_size=64)
+    cap = captions_for(detect_small["ingest"], tmp_path / "captions")
+    lm_out = lm_prior.run(LmPriorConfig(steps=10, vocab_size=384, layers=2, batch_size=16,
+                                        vision=False),
+                          {"captions": cap}, tmp_path / "lm", tmp_path / "lm-scratch", vlm=vlm,
+                          captions=CaptionsConfig())
+    arts = {**detect_small, "captions": cap,
+            "lm_prior": Artifact("lm_prior", "l" * 64, tmp_path / "lm", {"outputs": lm_out}),
+            "detect": _trained_head(detect_small, tmp_path)}
+    cfg = FinetuneConfig(encoder="radar_detections", detection_tokens=5, epochs=1,
+                         batch_size=8, lora_r=4, lora_modules="all")
+    out = finetune.run(cfg, arts, tmp_path / "ft", tmp_path / "ft-scratch", vlm=vlm)
+    assert out["encoder"] == "radar_detections" and out["n_tokens"] == 5
+    assert out["trainable_params"]["projector"] == (token_dim(K) * 64 + 64) + (64 * 64 + 64) + 128
+    arts["finetune"] = Artifact("finetune", "f" * 64, tmp_path / "ft", {"outputs": out})
+    dec = decode.run(DecodeConfig(max_new_tokens=8, batch_size=8), arts, tmp_path / "dec",
+                     tmp_path / "dec-scratch", vlm=vlm)
+    assert dec["n_frames"] == 36 and len(dec["files"]) == 3
+    rows = [json.loads(x) for x in (tmp_path / "dec" / "predictions.jsonl").read_text().split("\n")
+            if x]
+    assert len(rows) == 36 and all(isinstance(r["text"], str) for r in rows)
+
+
+def test_the_stages_read_detect_only_for_radar_detections():
+    from pipeline.registry import DEFAULT_TABLE
+    from schemas.config import PipelineConfig
+
+    plain = PipelineConfig(finetune={"encoder": "radar"})
+    reads = PipelineConfig()                        # the demo default reads the head
+    for stage in ("finetune", "decode"):
+        spec = DEFAULT_TABLE.spec(stage)
+        assert "detect" not in spec.inputs(plain)
+        assert "detect" in spec.inputs(reads)
+    assert reads.finetune.encoder == "radar_detections"
+    with pytest.raises(ValueError, match="set detect.enabled=true"):
+        PipelineConfig(detect={"enabled": False})
+    # unset epochs / LoRA placement: the encoder's own; a set value wins
+    assert (reads.finetune.epochs, reads.finetune.lora_modules) == (12, "all")
+    assert (plain.finetune.epochs, plain.finetune.lora_modules) == (4, "qk")
+    assert PipelineConfig(finetune={"epochs": 3, "lora_modules": "qk"}).finetune.epochs == 3
+
+
+def test_turning_the_head_off_under_it_names_both_keys():
+    from pipeline.config import load_config
+    from pipeline.errors import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        load_config(None, ["detect.enabled=false"])
+    assert str(e.value).endswith("demo.yaml: finetune.encoder=radar_detections reads the detect "
+                                 "stage's head, which detect.enabled=false turns off: set "
+                                 "detect.enabled=true (or another finetune.encoder)")
+    assert load_config(None, ["detect.enabled=false", "finetune.encoder=radar"]).config

@@ -127,6 +127,9 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     model, tok = load_vlm(*vlm_dirs(vlm, inputs), dtype=vlm.dtype, hidden_size=vlm.hidden_size)
     lm = load_adapter(model, str(ft.file("adapter")))
     align_dir = inputs["align"].path
+    # a projector Stage 2 built fresh (camera, head tokens) has Stage 1's output norm
+    norm = json.loads((align_dir / "config.json").read_text()).get(
+        "projector", {}).get("output_norm", "layernorm")
     if ft_config["encoder"] == "radar":
         _, projector, _ = load_align(align_dir)
         encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
@@ -138,8 +141,6 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         encoder, frames = detection_tokens(inputs["detect"], inputs["align"],
                                            inputs["project"].path, frame_ids,
                                            ft_config["n_tokens"])
-        norm = json.loads((align_dir / "config.json").read_text()).get(
-            "projector", {}).get("output_norm", "layernorm")
         projector = Projector(encoder.dim, vlm.hidden_size, norm)
         features = encode(encoder, frames, "decode: reading the detection head")
     elif ft_config["encoder"] in END_TO_END_RADAR:  # trained in Stage 2 (from scratch / tuned)
@@ -157,8 +158,6 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     else:
         from stages.training.data import CameraFrames
 
-        norm = json.loads((align_dir / "config.json").read_text()).get(
-            "projector", {}).get("output_norm", "layernorm")
         encoder = CameraEncoder()
         encoder.load_state_dict(load_file(str(ft.file("encoder.safetensors"))))
         encoder.eval()

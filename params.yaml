@@ -192,7 +192,7 @@ finetune:
 
 decode:
   max_new_tokens: 96
-  batch_size: 32
+  batch_size: 128         # one greedy loop for 128 captions: 1.5x the captions/s of 32 (decision 0234)
   swap_test: true         # decode again with the radar input replaced by zeros and by noise
   seed: 0
   precision: float32      # bf16 autocast decodes this small LM 0.71x as fast (decision 0201)

@@ -88,8 +88,7 @@ def _captioner_inputs(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]
     """`names`, the LM prior when the VLM is the demo one, and the `detect` head when Stage 2
     reads its set predictions (`finetune.encoder: radar_detections`)."""
     with_prior = _with_lm_prior(*names)
-    return lambda cfg: with_prior(cfg) + (("detect",) if cfg.finetune.encoder
-                                          == "radar_detections" else ())
+    return lambda cfg: with_prior(cfg) + (("detect",) if cfg.finetune.reads_head else ())
 
 
 def _siglip_prior_enabled(cfg: PipelineConfig) -> bool:

@@ -161,7 +161,7 @@ def level_sets(req: SweepRequest, cfg: Any, level: float, routes: Sequence[int],
               **{sid: {"route": r, "weather": label, "severity": level} for r, sid in ids.items()}}
     sets = [f"simulate.scenes={json.dumps(scenes)}",
             f"ingest.split.test={json.dumps(sorted(ids.values()))}", *LEVEL_SETS]
-    reads_head = getattr(getattr(cfg, "finetune", None), "encoder", None) == "radar_detections"
+    reads_head = getattr(getattr(cfg, "finetune", None), "reads_head", False)
     if not head and "detect" in type(cfg).model_fields and not reads_head:
         sets.append("detect.enabled=false")     # Stage 2 on the head's tokens needs it on
     return sets, ids

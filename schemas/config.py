@@ -41,7 +41,7 @@ class PipelineConfig(Section):
 
     @model_validator(mode="after")
     def _detections_need_the_head(self) -> "PipelineConfig":
-        if self.finetune.encoder == "radar_detections" and not self.detect.enabled:
+        if self.finetune.reads_head and not self.detect.enabled:
             raise ValueError("finetune.encoder=radar_detections reads the detect stage's head, "
                              "which detect.enabled=false turns off: set detect.enabled=true "
                              "(or another finetune.encoder)")

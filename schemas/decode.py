@@ -10,7 +10,7 @@ from .base import BatchSize, Outputs, Precision, Section, Seed
 
 class DecodeConfig(Section):
     max_new_tokens: int = Field(96, ge=1, le=32_768)
-    batch_size: BatchSize = 32
+    batch_size: BatchSize = 128  # 1.5x the captions/s of 32, the same captions (decision 0234)
     swap_test: bool = True   # also decode with radar tokens replaced by zeros and by noise
     seed: Seed = 0  # of the swap test's noise
     precision: Precision = "float32"  # demo LM decodes 0.71x as fast under bf16 (decision 0201)

@@ -63,6 +63,11 @@ class FinetuneConfig(Section):
             data = {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
         return data
 
+    @property
+    def reads_head(self) -> bool:
+        """Stage 2 reads the `detect` head's set predictions (so `detect` must run)."""
+        return self.encoder == "radar_detections"
+
 
 # Stage 2's recipe per encoder where it is not set. The paper's: LoRA on q/k, 4 epochs (chosen
 # on the frozen encoder's val caption loss, decision 0213). The head's statements are copied

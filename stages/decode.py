@@ -125,7 +125,10 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     ft = inputs["finetune"]
     ft_config = json.loads(ft.file("config.json").read_text())
     model, tok = load_vlm(*vlm_dirs(vlm, inputs), dtype=vlm.dtype, hidden_size=vlm.hidden_size)
-    lm = load_adapter(model, str(ft.file("adapter")))
+    # Folded into the base weights (W + s·B·A): the same function with one matmul per projection
+    # instead of three plus a scale and an add, which the greedy loop's one-token steps are
+    # bound by (decision 0234).
+    lm = load_adapter(model, str(ft.file("adapter"))).merge_and_unload()
     align_dir = inputs["align"].path
     # a projector Stage 2 built fresh (camera, head tokens) has Stage 1's output norm
     norm = json.loads((align_dir / "config.json").read_text()).get(

@@ -167,6 +167,8 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     prior = metrics.score_frames(prior_stats, weather, seq)
     scores["baselines"] = {"prior": prior["overall"]}
     scores["baselines_per_weather"] = {"prior": prior["per_weather"]}
+    scores["baselines_per_sequence"] = {"prior": prior["per_sequence"]}
+    scores["sequence_weather"] = {str(s): w for s, w in zip(seq, weather)}
     scores["sequences_per_weather"] = {w: len(s) for w, s in
                                        metrics.sequences_by_weather(weather, seq).items()}
     if cfg.bootstrap:

@@ -58,11 +58,20 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
     lines += ["", "Per-weather CIs resample the weather's sequences, then frames within them."
               + (f" **{', '.join(few)}: fewer than 3 sequences** — the interval mostly reflects "
                  "frames of the same route(s) and says little about the weather." if few else ""),
-              "", "## Per sequence", "", "| Sequence | Frames | F1 | Hallucination |",
-              "|---|---|---|---|"]
+              "", "## Per sequence", "",
+              "| Sequence | Weather | Frames | F1 | Hallucination | Range MAE | Azimuth MAE "
+              "| Prior range MAE | Prior azimuth MAE |", "|---|---|---|---|---|---|---|---|---|"]
+    prior_seq = scores.get("baselines_per_sequence", {}).get("prior", {})
+    weather_of = scores.get("sequence_weather", {})
     for s, m in scores["per_sequence"].items():
-        lines.append(f"| {s} | {m['n_frames']} | {_fmt(m['f1'], 3)} | "
-                     f"{_fmt(m['hallucination'], 3)} |")
+        p = prior_seq.get(s, {})
+        lines.append(f"| {s} | {weather_of.get(s, '—')} | {m['n_frames']} | {_fmt(m['f1'], 3)} | "
+                     f"{_fmt(m['hallucination'], 3)} | {_fmt(m.get('range_mae'), 1)} | "
+                     f"{_fmt(m.get('azimuth_mae'), 2)} | {_fmt(p.get('range_mae'), 1)} | "
+                     f"{_fmt(p.get('azimuth_mae'), 2)} |")
+    lines += ["", "A weather's CI resamples its sequences: with three, one sequence drawn three "
+              "times is 1 replicate in 27 (3.7 %), so a model that loses to the prior on any one "
+              "sequence cannot have a 95 % CI that excludes 0 for that weather (decision 0235)."]
     lines += ["", "## Swap test (does the caption depend on the radar?)", ""]
     lines += _swap_section(scores.get("swap_test"))
     lines += ["", "## Token norms", ""]

@@ -121,14 +121,9 @@ def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path) 
     """The statement tokens (N, n_tokens, D) of `frame_ids` (`inputs`: the stage's artifacts,
     with `detect`, `align` and `project`), computed once into `cache` (fp32: the head was
     trained in it)."""
-    if cache.is_file():
-        return cache
-    from stages.training.checkpoint import save_tensors_atomic
-    from stages.vlm.features import encode
+    from stages.vlm.features import cached_tokens
 
-    module, frames = detection_tokens(inputs["detect"], inputs["align"], inputs["project"].path,
-                                      frame_ids, n_tokens)
-    tokens = encode(module, frames, "reading the detection head")
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    save_tensors_atomic(cache, {"tokens": tokens})
-    return cache
+    return cached_tokens(cache, lambda: detection_tokens(inputs["detect"], inputs["align"],
+                                                         inputs["project"].path, frame_ids,
+                                                         n_tokens),
+                         "reading the detection head")

@@ -9,12 +9,29 @@ zeros are the mean input and N(0, 1) noise has the inputs' scale.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from stages.common.progress import track
 
 ENCODE_BATCH = 32
 SUBSTITUTES = ("zeros", "noise")
+
+
+def cached_tokens(cache: Path, source: Callable[[], tuple], label: str,
+                  precision: str = "float32") -> Path:
+    """`encode` of a frozen front end over its frames, computed once into `cache` (Stage 2
+    reads the same tokens every epoch). `source()` gives (encoder, frames); it runs only when
+    the cache is missing, so a resumed stage loads neither."""
+    if cache.is_file():
+        return cache
+    from stages.training.checkpoint import save_tensors_atomic
+
+    encoder, frames = source()
+    tokens = encode(encoder, frames, label, precision=precision)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    save_tensors_atomic(cache, {"tokens": tokens})
+    return cache
 
 
 def encode(encoder, frames: Sequence, label: str, substitute: str | None = None,

@@ -25,16 +25,10 @@ def encode_radar(inputs: Mapping[str, Artifact], frame_ids: list[str], cache: Pa
                  precision: str = "float32") -> Path:
     """Frozen Stage 1 encoder tokens (N, T, 512) for `frame_ids`, computed once into `cache`
     (in `precision`: the cache lies in the stage's scratch, whose key holds the precision)."""
-    if cache.is_file():
-        return cache
-    from stages.training.checkpoint import save_tensors_atomic
-    from stages.vlm.features import encode
+    from stages.vlm.features import cached_tokens
 
-    encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
-    tokens = encode(encoder, frames, "encoding radar", precision=precision)
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    save_tensors_atomic(cache, {"tokens": tokens})
-    return cache
+    return cached_tokens(cache, lambda: radar_encoder_and_frames(inputs, frame_ids),
+                         "encoding radar", precision)
 
 
 def radar_encoder_and_frames(inputs: Mapping[str, Artifact], frame_ids: list[str]):

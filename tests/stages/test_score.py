@@ -146,6 +146,12 @@ def test_score_end_to_end(fixture, tmp_path):
     assert "resampling sequences, stratified by weather" in report
     assert "fewer than 3 sequences" in report
     assert "| heavy_snow |" in report and "ratio: **60.00**" in report
+    # per sequence: the model's and the prior's errors side by side, with the weather
+    assert s["sequence_weather"] == {"38": "fog", "46": "heavy_snow"}
+    by_seq = s["baselines_per_sequence"]["prior"]
+    assert set(by_seq) == {"38", "46"} and all(set(m) == KEYS for m in by_seq.values())
+    row = next(line for line in report.splitlines() if line.startswith("| 38 | fog |"))
+    assert row.endswith(f"| {by_seq['38']['range_mae']:.1f} | {by_seq['38']['azimuth_mae']:.2f} |")
     assert "(sedan: 3 of 4 train frames)" in report and "empty caption: 25.0%" in report
     assert "Range MAE model − prior = **-3.5 m**" in report and "below the prior's" in report
 

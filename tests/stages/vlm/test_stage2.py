@@ -89,6 +89,30 @@ def test_adapter_with_missing_key_is_refused(stage_inputs, tmp_path):
     assert load_adapter(model, str(root / "ft" / "adapter")) is not None
 
 
+def test_decode_merges_the_adapter_into_the_same_function(stage_inputs):
+    """decode folds the LoRA deltas into the base weights: the logits equal the adapter's own,
+    and differ from the bare LM's, so the merge is neither a no-op nor a change of model."""
+    from stages import finetune
+    from stages.vlm.loading import load_vlm
+    from stages.vlm.lora import load_adapter
+
+    root, inputs, _ = stage_inputs
+    if not (root / "ft" / "adapter").is_dir():
+        finetune.run(_cfg(), inputs, root / "ft", root / "ft_scratch", vlm=VLM)
+    dirs = inputs["lm_prior"].file("model"), inputs["lm_prior"].file("tokenizer")
+    bare, _ = load_vlm(*dirs)
+    adapted = load_adapter(load_vlm(*dirs)[0], str(root / "ft" / "adapter"))
+    merged = load_adapter(load_vlm(*dirs)[0], str(root / "ft" / "adapter")).merge_and_unload()
+    assert not any("lora_" in n for n, _ in merged.named_parameters())
+    ids = torch.randint(3, bare.config.text_config.vocab_size, (2, 12))
+    with torch.no_grad():
+        want = adapted(input_ids=ids).logits
+        got = merged(input_ids=ids).logits
+        base = bare(input_ids=ids).logits
+    assert torch.allclose(got, want, atol=1e-5)
+    assert (base - want).abs().max() > 1e-3
+
+
 def test_resume_after_kill_matches_uninterrupted_run(stage_inputs):
     from safetensors.torch import load_file
 

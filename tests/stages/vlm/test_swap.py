@@ -61,3 +61,24 @@ def test_zeros_and_noise_replace_the_input_tensor():
 def test_unknown_substitute_is_refused():
     with pytest.raises(ValueError, match="unknown swap-test substitute 'ones'"):
         encode(_encoder(), _Frames(2), "t", substitute="ones")
+
+
+def test_cached_tokens_encode_once_and_then_load_nothing(tmp_path):
+    from safetensors.torch import load_file
+
+    from stages.vlm.features import cached_tokens
+
+    calls = []
+
+    def source():
+        calls.append(1)
+        return _encoder(), _Frames(3)
+
+    cache = tmp_path / "sub" / "tokens.safetensors"
+    assert cached_tokens(cache, source, "t") == cache
+    first = load_file(str(cache))["tokens"]
+    assert first.shape[0] == 3 and len(calls) == 1
+    assert cached_tokens(cache, source, "t") == cache
+    assert len(calls) == 1, "a present cache builds neither the encoder nor the frames"
+    assert torch.equal(load_file(str(cache))["tokens"], first)
+    assert [p.name for p in cache.parent.iterdir()] == ["tokens.safetensors"]  # no .tmp left

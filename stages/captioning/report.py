@@ -69,9 +69,9 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
                      f"{_fmt(m['hallucination'], 3)} | {_fmt(m.get('range_mae'), 1)} | "
                      f"{_fmt(m.get('azimuth_mae'), 2)} | {_fmt(p.get('range_mae'), 1)} | "
                      f"{_fmt(p.get('azimuth_mae'), 2)} |")
-    lines += ["", "A weather's CI resamples its sequences: with three, one sequence drawn three "
-              "times is 1 replicate in 27 (3.7 %), so a model that loses to the prior on any one "
-              "sequence cannot have a 95 % CI that excludes 0 for that weather (decision 0235)."]
+    lines += ["", "A weather's CI resamples its sequences. With three, a replicate that draws one "
+              "sequence three times is 1 in 27 (3.7 %), so a model that clearly loses to the "
+              "prior on any one of them keeps that weather's 95 % CI across 0 (decision 0235)."]
     lines += ["", "## Swap test (does the caption depend on the radar?)", ""]
     lines += _swap_section(scores.get("swap_test"))
     lines += ["", "## Token norms", ""]

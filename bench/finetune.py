@@ -95,7 +95,7 @@ def run(args, precision: str) -> dict:
     torch.manual_seed(0)
     lm, projector, dev, dtype = build(args)
     vocab = lm.get_input_embeddings().weight.shape[0]
-    pad, image_pad, eos = 0, 1, 2
+    pad, image_pad = 0, 1
     prompt = torch.randint(3, vocab, (args.prompt,)).tolist()
     prompt = prompt[:4] + [image_pad] * args.tokens + prompt[4:]
     params = [q for q in [*lm.parameters(), *projector.parameters()] if q.requires_grad]

@@ -1,9 +1,14 @@
 """Fixtures of the detection tests (the artifacts are built in detect_fixture.py)."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import pytest
 
 from detect_fixture import build_detect_fixture
+
+if TYPE_CHECKING:
+    from artifacts.view import Artifact
 
 
 @pytest.fixture(autouse=True)

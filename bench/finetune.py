@@ -45,6 +45,8 @@ def build(args):
 
 
 def main() -> None:
+    from schemas.decode import DecodeConfig
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--paper-3b", action="store_true")
     p.add_argument("--hidden", type=int, default=128)
@@ -55,7 +57,9 @@ def main() -> None:
     p.add_argument("--prompt", type=int, default=40, help="prompt ids besides the radar tokens")
     p.add_argument("--caption", type=int, default=70, help="caption ids per frame")
     p.add_argument("--steps", type=int, default=10)
-    p.add_argument("--decode-frames", type=int, default=64)
+    p.add_argument("--decode-frames", type=int, default=128)
+    p.add_argument("--decode-batch", type=int, default=DecodeConfig().batch_size,
+                   help="captions per greedy loop (default: decode.batch_size's)")
     p.add_argument("--max-new-tokens", type=int, default=70)
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--precision", choices=["float32", "bfloat16", "both"], default="both",
@@ -139,20 +143,21 @@ def run(args, precision: str) -> dict:
         result["peak_gpu_mem_gib"] = torch.cuda.max_memory_allocated() / 2**30
 
     if not args.paper_3b:
-        lm.eval()
+        lm = lm.merge_and_unload().eval()   # as `decode` runs it (decision 0234)
         feats = torch.randn(args.decode_frames, args.tokens, 512, device=dev)
         t0 = time.perf_counter()
         n_tokens = 0
+        step = args.decode_batch
         with torch.no_grad(), autocast:
-            for s in range(0, args.decode_frames, args.batch):
-                b = build_inputs(lm, prompt, projector(feats[s:s + args.batch]), None, pad, image_pad)
+            for s in range(0, args.decode_frames, step):
+                b = build_inputs(lm, prompt, projector(feats[s:s + step]), None, pad, image_pad)
                 # eos = -1: never stops early, so every caption is max_new_tokens long
                 rows = greedy(lm, b["inputs_embeds"], b["attention_mask"], args.max_new_tokens, -1)
                 n_tokens += sum(map(len, rows))
         dec_s = time.perf_counter() - t0
         result.update({"decode_captions_per_s": args.decode_frames / dec_s,
                        "decode_tokens_per_s": n_tokens / dec_s,
-                       "max_new_tokens": args.max_new_tokens})
+                       "max_new_tokens": args.max_new_tokens, "decode_batch": step})
     return result
 
 

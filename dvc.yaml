@@ -364,6 +364,7 @@ stages:
     - stages/detection/extent.py
     - stages/detection/head.py
     - stages/detection/metrics.py
+    - stages/detection/rule.py
     - stages/detection/tokens.py
     - stages/kradar/__init__.py
     - stages/kradar/zarr_io.py
@@ -394,16 +395,23 @@ stages:
     - params.yaml:
       - finetune
       - vlm
+      - captions
+      - detect_predict
     deps:
     - artifacts/__init__.py
     - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
+    - schemas/captions.py
     - schemas/detect.py
+    - schemas/detect_predict.py
     - schemas/finetune.py
     - schemas/vlm.py
     - stages/__init__.py
     - stages/captioning/__init__.py
+    - stages/captioning/metrics.py
+    - stages/captioning/numbers.py
+    - stages/captioning/parse.py
     - stages/captioning/render.py
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py
@@ -413,8 +421,10 @@ stages:
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/detection/__init__.py
+    - stages/detection/extent.py
     - stages/detection/head.py
     - stages/detection/metrics.py
+    - stages/detection/rule.py
     - stages/detection/tokens.py
     - stages/finetune.py
     - stages/kradar/__init__.py
@@ -468,11 +478,15 @@ stages:
     - artifacts/view.py
     - schemas/__init__.py
     - schemas/base.py
+    - schemas/captions.py
     - schemas/decode.py
     - schemas/detect.py
     - schemas/vlm.py
     - stages/__init__.py
     - stages/captioning/__init__.py
+    - stages/captioning/metrics.py
+    - stages/captioning/numbers.py
+    - stages/captioning/parse.py
     - stages/captioning/render.py
     - stages/captioning/sectors.py
     - stages/captioning/vocab.py
@@ -483,8 +497,10 @@ stages:
     - stages/common/progress.py
     - stages/decode.py
     - stages/detection/__init__.py
+    - stages/detection/extent.py
     - stages/detection/head.py
     - stages/detection/metrics.py
+    - stages/detection/rule.py
     - stages/detection/tokens.py
     - stages/kradar/__init__.py
     - stages/kradar/zarr_io.py

@@ -144,8 +144,8 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
     from stages.captioning.vocab import class_word
     from stages.common.frames import read_frames
     from stages.common.jsonl import read_jsonl
-    from stages.detect_predict import (THRESHOLDS, _gt_objects, caption_scores,
-                                       choose_threshold, written)
+    from stages.detection.rule import (THRESHOLDS, caption_scores, choose_threshold,
+                                       gt_objects as _gt_objects, written)
     from stages.detection.head import caption_text, suppress
     from stages.detection.metrics import evaluate
 

@@ -132,7 +132,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out, scratch = Path(tmp, "out"), Path(tmp, "scratch")
         out.mkdir()
-        job = finetune.prepare_job(cfg.finetune, inputs, out, scratch, cfg.vlm)
+        job = finetune.prepare_job(cfg.finetune, inputs, out, scratch, cfg.vlm, cfg.captions,
+                                   cfg.detect_predict)
         for prefix in ("", "val_"):
             path = job[f"{prefix}features"]
             feats = load_file(path)

@@ -59,7 +59,7 @@ def main() -> None:
     from stages.captioning.vocab import class_word
     from stages.common.frames import read_frames
     from stages.common.jsonl import read_jsonl
-    from stages.detect_predict import _gt_objects
+    from stages.detection.rule import gt_objects as _gt_objects
     from stages.detection.head import (power_stats, radar_axes, radar_frame_ids, radar_set,
                                        radar_stats)
     from stages.nn.detr_head import _less_row_median, frame_power, row_stats

@@ -55,7 +55,7 @@ def main() -> None:
     from stages.captioning.metrics import NEAR_AZIMUTH_DEG, NEAR_RANGE_M
     from stages.captioning.vocab import class_word
     from stages.common.frames import read_frames
-    from stages.detect_predict import _gt_objects
+    from stages.detection.rule import gt_objects as _gt_objects
     from stages.detection.head import (Memory, caption_text, power_stats, radar_axes,
                                        radar_frame_ids, radar_set, radar_stats)
     from stages.nn.detr_head import frame_power, row_stats

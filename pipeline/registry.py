@@ -179,8 +179,10 @@ STAGES: tuple[StageSpec, ...] = (
               enabled=lambda cfg: cfg.detect.enabled, extra_sections=("captions",),
               reads=_splits("val", "test")),
     StageSpec("finetune", "stages.finetune",
-              _captioner_inputs("ingest", "project", "captions", "align"), extra_sections=("vlm",),
-              reads=_splits(*TRAIN_VAL)),
+              _captioner_inputs("ingest", "project", "captions", "align"),
+              # the head's tokens state what detect_predict's rule writes, chosen on val by
+              # its settings (finetune.head_tokens, decision 0236)
+              extra_sections=("vlm", "captions", "detect_predict"), reads=_splits(*TRAIN_VAL)),
     StageSpec("decode", "stages.decode",
               _captioner_inputs("ingest", "project", "captions", "align", "finetune"),
               extra_sections=("vlm",), reads=lambda cfg: tuple(cfg.decode.splits)),

@@ -20,6 +20,10 @@ class FinetuneConfig(Section):
                      "radar_detections"] = "radar_detections"
     # radar_detections: how many of the head's queries become tokens (the most confident)
     detection_tokens: int = Field(16, ge=1, le=4096)
+    # radar_detections: written = the detections detect_predict's rule writes (its threshold,
+    # NMS and truck relabelling, chosen on val by the same code), the rest zero (decision
+    # 0236); confident = the most object-like queries, scaled by it (decision 0233)
+    head_tokens: Literal["written", "confident"] = "written"
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)

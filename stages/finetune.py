@@ -7,8 +7,9 @@ no Stage 1. `encoder: radar_scratch` is the same for radar: the Stage 1 architec
 align config) with fresh weights, trained end to end in Stage 2 (the paper's "without alignment"
 ablation, claim C7); `encoder: radar_tuned` starts it, and the projector, from Stage 1's weights
 (beyond the paper). `encoder: radar_detections` reads the frozen `detect` head's set predictions,
-one token per query, through a fresh projector (stages/detection/tokens.py; decision 0233). Under `nproc > 1` the same code runs in every rank of a torchrun job (gloo), with
-gradients averaged over ranks after each backward.
+one token per detection its caption writes, through a fresh projector (stages/detection/tokens.py;
+decisions 0233, 0236). Under `nproc > 1` the same code runs in every rank of a torchrun job
+(gloo), with gradients averaged over ranks after each backward.
 
 Because the radar encoder is frozen, its tokens are computed once per frame (cached in scratch)
 instead of once per epoch.
@@ -23,6 +24,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from artifacts.view import Artifact
+from schemas.captions import CaptionsConfig
+from schemas.detect_predict import DetectPredictConfig
 from schemas.finetune import FinetuneConfig
 from schemas.vlm import VlmConfig
 from stages.common.progress import log, track
@@ -44,8 +47,9 @@ class Inputs(TypedDict):
 
 
 def run(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
-        vlm: VlmConfig) -> dict:
-    job = prepare_job(cfg, inputs, out, scratch, vlm)
+        vlm: VlmConfig, captions: CaptionsConfig | None = None,
+        detect_predict: DetectPredictConfig | None = None) -> dict:
+    job = prepare_job(cfg, inputs, out, scratch, vlm, captions, detect_predict)
     if cfg.nproc > 1:
         from stages.training.ddp import launch
 
@@ -57,9 +61,12 @@ def run(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
 
 
 def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
-                vlm: VlmConfig) -> dict:
+                vlm: VlmConfig, captions: CaptionsConfig | None = None,
+                detect_predict: DetectPredictConfig | None = None) -> dict:
     """Everything a training process needs, as JSON (it crosses into torchrun ranks): paths,
-    configs, train captions, and the frozen encoder's tokens computed once into scratch."""
+    configs, train captions, and the frozen encoder's tokens computed once into scratch
+    (`captions`, `detect_predict`: the settings the head's written tokens follow)."""
+    captions, detect_predict = captions or CaptionsConfig(), detect_predict or DetectPredictConfig()
     from stages.training.data import bad_frames
     from stages.training.precision import resolve as resolve_precision
     from stages.vlm.data import caption_format, read_captions, split
@@ -99,12 +106,15 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
     elif cfg.encoder == "radar_detections":
         from stages.detection.tokens import encode_detections
 
+        rule, fov = None, (captions.max_range_m, captions.max_abs_azimuth_deg)
+        if cfg.head_tokens == "written":
+            rule = written_rule(inputs, out, detect_predict, captions)
         job["features"] = str(encode_detections(inputs, job["frame_ids"], cfg.detection_tokens,
-                                                scratch / "detections.safetensors"))
+                                                scratch / "detections.safetensors", rule, fov))
         if val:
             job["val_features"] = str(encode_detections(
                 inputs, job["val_frame_ids"], cfg.detection_tokens,
-                scratch / "detections_val.safetensors"))
+                scratch / "detections_val.safetensors", rule, fov))
     elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -113,6 +123,21 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
         job["val_camera_frames"] = camera_records(inputs["ingest"], job["val_frame_ids"])
     scratch.mkdir(parents=True, exist_ok=True)
     return job
+
+
+def written_rule(inputs: Inputs, out: Path, detect_predict: DetectPredictConfig,
+                 captions: CaptionsConfig):
+    """The rule the head's captions are written by, chosen on val as `detect_predict` chooses
+    it; saved in the artifact (RULE_FILE) with the captions' FOV, for decode's tokens."""
+    from stages.detection.rule import RULE_FILE, choose_on_val, save_rule
+
+    rule, val_caption = choose_on_val(inputs, detect_predict, captions)
+    out.mkdir(parents=True, exist_ok=True)
+    save_rule(out / RULE_FILE, rule, (captions.max_range_m, captions.max_abs_azimuth_deg),
+              val_caption)
+    log(f"finetune: the head's tokens state what it writes at threshold {rule.threshold} "
+        f"(val near F1 {val_caption['near_f1']:.3f})")
+    return rule
 
 
 def _masked(records: list[dict], bad: Mapping[str, str]) -> tuple[list[dict], int]:

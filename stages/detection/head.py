@@ -317,22 +317,26 @@ def predict(head, memory: Memory, batch_size: int) -> list[list[dict]]:
 
     head.eval()
     memory.encoder.eval()
-    r, a, s = SCALES["range_m"], SCALES["azimuth_deg"], SCALES["size_m"]
     out = []
     with torch.no_grad():
         for start in range(0, len(memory), batch_size):
             idx = list(range(start, min(start + batch_size, len(memory))))
-            logits, boxes = head(memory(idx))["layers"][-1]
-            prob = logits.softmax(-1)[..., :-1]
-            score, cls = prob.max(-1)
-            for sc, cl, bx in zip(score.tolist(), cls.tolist(), boxes.tolist()):
-                out.append([{"class": CLASSES[c], "score": round(p, 4),
-                             "range_m": round(b[0] * r, 3), "azimuth_deg": round(b[1] * a, 3),
-                             "x": round(b[2] * r, 3), "y": round(b[3] * r, 3),
-                             "l": round(max(b[4] * s, 0.1), 3), "w": round(max(b[5] * s, 0.1), 3),
-                             "heading_deg": round(math.degrees(math.atan2(b[6], b[7])), 2)}
-                            for p, c, b in zip(sc, cl, bx)])
+            out += query_detections(*head(memory(idx))["layers"][-1])
     return out
+
+
+def query_detections(logits, boxes) -> list[list[dict]]:
+    """Per frame, every query of the head's output (logits (B, Q, K+1), boxes (B, Q, 8)) as a
+    detection, in query order: {class, score, box numbers in metres/degrees}."""
+    r, a, s = SCALES["range_m"], SCALES["azimuth_deg"], SCALES["size_m"]
+    score, cls = logits.softmax(-1)[..., :-1].max(-1)
+    return [[{"class": CLASSES[c], "score": round(p, 4),
+              "range_m": round(b[0] * r, 3), "azimuth_deg": round(b[1] * a, 3),
+              "x": round(b[2] * r, 3), "y": round(b[3] * r, 3),
+              "l": round(max(b[4] * s, 0.1), 3), "w": round(max(b[5] * s, 0.1), 3),
+              "heading_deg": round(math.degrees(math.atan2(b[6], b[7])), 2)}
+             for p, c, b in zip(sc, cl, bx)]
+            for sc, cl, bx in zip(score.tolist(), cls.tolist(), boxes.tolist())]
 
 
 def suppress(dets: list[dict], radius_m: float) -> list[dict]:

@@ -7,7 +7,9 @@ frozen `detect` head's queries instead, one *statement* per query: its class pro
 (with no-object), its box numbers (range, azimuth, x, y, l, w, sin/cos heading, normalised as the
 head predicts them) and "tent" codes of its range and azimuth, all scaled by its object
 probability. The `n` most confident queries are kept, nearest first, as the GT captions list
-objects. Decision 0232 measured that the demo's Stage 2 copies positions stated one object per
+objects; or, with a rule (`finetune.head_tokens: written`, decision 0236), the detections the
+head's caption writes, unscaled, and zeros after them: then the tokens state the caption's
+objects one per token, as decision 0232's oracle did. Decision 0232 measured that the demo's Stage 2 copies positions stated one object per
 token (val azimuth 2.5 deg with LoRA on every projection); this puts the head's positions (2 deg
 on val) in that form. Decision 0233 has the val figures of the variants (sine-cosine features
 instead of tent codes, no scaling: the same val loss).
@@ -38,23 +40,37 @@ RANGE_NODES = int(SCALES["range_m"] // RANGE_STEP_M) + 1                        
 AZIMUTH_NODES = 2 * math.ceil(SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + 1     # -56 .. 56 deg
 
 
-def statements(logits: Tensor, boxes: Tensor, n: int) -> Tensor:
-    """(B, n, D) tokens from the head's last-layer (logits (B, Q, K+1), boxes (B, Q, 8)): the
-    `n` queries with the highest object probability, ordered by predicted range (nearest first);
-    each [K+1 class probabilities, 8 box numbers, the range's and the azimuth's tent codes],
-    scaled by the query's object probability: a query the head calls no object is a near-zero
-    token, as the oracle's absent objects are (decision 0232)."""
+def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = None) -> Tensor:
+    """(B, n, D) tokens from the head's last-layer (logits (B, Q, K+1), boxes (B, Q, 8)), each
+    [K+1 class probabilities, 8 box numbers, the range's and the azimuth's tent codes], ordered
+    by predicted range (nearest first).
+
+    `written` None: the `n` queries with the highest object probability, each scaled by it: a
+    query the head calls no object is a near-zero token, as the oracle's absent objects are
+    (decision 0232). `written` (B, Q), the class id each query is written as, -1 for none
+    (`DetectionTokens.written`): the written queries first, unscaled, the rest zero, so the
+    tokens state exactly the head's caption objects, as the oracle's did (decision 0236); a
+    query the truck classifier relabels has its two classes' probabilities swapped."""
     prob = logits.float().softmax(-1)
     boxes = boxes.float()
     n = min(n, prob.shape[1])
-    top = (1 - prob[..., -1]).topk(n, dim=1).indices                      # (B, n)
-    top = top.gather(1, boxes[..., 0].gather(1, top).argsort(dim=1))      # nearest first
+    rank, order = 1 - prob[..., -1], boxes[..., 0]
+    if written is not None:
+        chosen = written >= 0
+        rank, order = rank + 2 * chosen, order - 2 * chosen            # written ones first
+        own = prob[..., :-1].argmax(-1, keepdim=True)
+        cls = torch.where(chosen, written, own[..., 0]).unsqueeze(-1)
+        swapped = prob.scatter(-1, own, prob.gather(-1, cls))
+        prob = swapped.scatter(-1, cls, prob.gather(-1, own))
+    top = rank.topk(n, dim=1).indices                                       # (B, n)
+    top = top.gather(1, order.gather(1, top).argsort(dim=1))               # nearest first
     p = prob.gather(1, top.unsqueeze(-1).expand(-1, -1, prob.shape[-1]))
     b = boxes.gather(1, top.unsqueeze(-1).expand(-1, -1, boxes.shape[-1]))
     rng = tent(b[..., 0] * (SCALES["range_m"] / RANGE_STEP_M), RANGE_NODES)
     az = tent(b[..., 1] * (SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + AZIMUTH_NODES // 2,
               AZIMUTH_NODES)
-    return torch.cat([p, b, rng, az], -1) * (1 - p[..., -1:])
+    scale = (1 - p[..., -1:]) if written is None else chosen.gather(1, top)[..., None].float()
+    return torch.cat([p, b, rng, az], -1) * scale
 
 
 def tent(position: Tensor, nodes: int) -> Tensor:
@@ -70,13 +86,18 @@ def token_dim(n_classes: int) -> int:
 
 class DetectionTokens(nn.Module):
     """Frozen Stage-1 encoder + `detect` head: (B, C, h, w) standardised radar frames ->
-    (B, n_tokens, token_dim) statements."""
+    (B, n_tokens, token_dim) statements. With a `rule` (stages.detection.rule.Rule), the
+    statements are the detections it writes inside the captions' FOV (`fov`: max range m, max
+    |azimuth| deg), as `detect_predict` writes them; `trucks` (detect's truck classifier) and
+    `axes` (the frames' bin axes) serve its truck relabelling."""
 
     def __init__(self, encoder: nn.Module, head: nn.Module, features: str, local: str,
-                 n_tokens: int) -> None:
+                 n_tokens: int, rule=None, trucks: dict | None = None,
+                 axes: tuple | None = None, fov: tuple[float, float] = (80.0, 53.0)) -> None:
         super().__init__()
         self.encoder, self.head = encoder, head
         self.features, self.local, self.n_tokens = features, local, n_tokens
+        self.rule, self.trucks, self.axes, self.fov = rule, trucks, axes, fov
         self.requires_grad_(False)
         self.eval()
 
@@ -87,7 +108,26 @@ class DetectionTokens(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         logits, boxes = self.head(memory_levels(self.encoder, x, self.features,
                                                 self.local))["layers"][-1]
-        return statements(logits, boxes, self.n_tokens)
+        written = None if self.rule is None else self.written(x, logits, boxes)
+        return statements(logits, boxes, self.n_tokens, written)
+
+    def written(self, x: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+        """(B, Q) the class id each query is written as under the rule, -1 for none."""
+        from stages.detection.head import CLASSES, query_detections
+        from stages.detection.rule import truck_logits
+
+        dets = [[{**d, "query": q} for q, d in enumerate(frame)]
+                for frame in query_detections(logits.float(), boxes.float())]
+        relabel = self.trucks is not None and self.rule.truck_logit is not None
+        logit = (truck_logits(self.trucks, dets, self.head.frame_power(x)[:, 0], self.axes)
+                 if relabel else [])
+        out = torch.full(logits.shape[:2], -1, dtype=torch.long)
+        max_range, max_azimuth = self.fov
+        for f, frame in enumerate(self.rule.detections(dets, logit)):
+            for d in self.rule.written(frame):
+                if d["range_m"] <= max_range and abs(d["azimuth_deg"]) <= max_azimuth:
+                    out[f, d["query"]] = CLASSES.index(d["class"])
+        return out
 
 
 def load_head(detect, align, radar):
@@ -110,14 +150,18 @@ def load_head(detect, align, radar):
 
 
 def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
-                     n_tokens: int):
-    """(DetectionTokens, the radar frames of `frame_ids` standardised as the head was trained)."""
+                     n_tokens: int, rule=None, fov: tuple[float, float] = (80.0, 53.0)):
+    """(DetectionTokens, the radar frames of `frame_ids` standardised as the head was trained);
+    with a `rule`, the tokens state what it writes (`DetectionTokens`)."""
     radar = radar_set(Path(project_dir), frame_ids, radar_stats(align.path))
     encoder, head, cfg = load_head(detect, align, radar)
-    return DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens), radar
+    trucks = json.loads(detect.file(CONFIG_FILE).read_text()).get("truck_classifier")
+    return DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens, rule, trucks,
+                           radar_axes(radar), fov), radar
 
 
-def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path) -> Path:
+def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, rule=None,
+                      fov: tuple[float, float] = (80.0, 53.0)) -> Path:
     """The statement tokens (N, n_tokens, D) of `frame_ids` (`inputs`: the stage's artifacts,
     with `detect`, `align` and `project`), computed once into `cache` (fp32: the head was
     trained in it)."""
@@ -125,5 +169,5 @@ def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path) 
 
     return cached_tokens(cache, lambda: detection_tokens(inputs["detect"], inputs["align"],
                                                          inputs["project"].path, frame_ids,
-                                                         n_tokens),
+                                                         n_tokens, rule, fov),
                          "reading the detection head")

@@ -14,6 +14,7 @@ from artifacts.view import Artifact
 from schemas.detect import DetectConfig, DetectOutputs
 from schemas.detect_predict import DetectPredictConfig, DetectPredictOutputs
 from stages import detect, detect_predict
+from stages.detection import rule
 from stages.captioning import parse
 from stages.detection.head import caption_text
 from stages.training.checkpoint import load_checkpoint
@@ -127,8 +128,8 @@ def test_the_threshold_counts_objects_where_they_are_by_default():
     frames = [{"objects": [sedan(20.0)]}, {"objects": [sedan(30.0)]}]
     dets = [[sedan(50.0, 0.3)], [sedan(30.0, 0.9), sedan(60.0, 0.3)]]
     caps = CaptionsConfig(top_k=4)
-    t_caption, m_caption = detect_predict.choose_threshold(frames, dets, caps, "caption_f1")
-    t_near, m_near = detect_predict.choose_threshold(frames, dets, caps)
+    t_caption, m_caption = rule.choose_threshold(frames, dets, caps, "caption_f1")
+    t_near, m_near = rule.choose_threshold(frames, dets, caps)
     assert t_caption == 0.05 and m_caption["f1"] == pytest.approx(0.8)
     assert m_caption["near_f1"] == pytest.approx(0.4)
     assert t_near == 0.35 and m_near["near_f1"] == pytest.approx(2 / 3)
@@ -151,12 +152,12 @@ def test_a_class_gets_its_own_threshold_only_where_val_gains():
     dets = [[obj("Sedan", 20.0, 0.9), obj("Bus or Truck", 40.0, 0.3), obj("Sedan", 70.0, 0.3)],
             [obj("Sedan", 30.0, 0.9), obj("Bus or Truck", 50.0, 0.3), obj("Sedan", 5.0, 0.3)]]
     caps = CaptionsConfig(top_k=4)
-    shared, m_shared = detect_predict.choose_threshold(frames, dets, caps)
+    shared, m_shared = rule.choose_threshold(frames, dets, caps)
     assert shared == 0.05 and m_shared["near_f1"] == pytest.approx(0.8)
-    own, m_own = detect_predict.choose_class_thresholds(frames, dets, caps, shared, 2)
+    own, m_own = rule.choose_class_thresholds(frames, dets, caps, shared, 2)
     assert own == {"Sedan": 0.35} and m_own["near_f1"] == pytest.approx(1.0)
     assert m_own["precision"] == 1.0 and m_own["recall"] == 1.0
-    assert detect_predict.choose_class_thresholds(frames, dets, caps, shared, 3)[0] == {}
+    assert rule.choose_class_thresholds(frames, dets, caps, shared, 3)[0] == {}
     assert DetectPredictConfig().class_threshold_min_objects is None
 
 
@@ -170,7 +171,7 @@ def test_class_thresholds_write_the_captions(detect_small, tmp_path):
     assert own == predicted["class_thresholds"] and shared == predicted["score_threshold"]
     caps = CaptionsConfig()
     for text, boxes in zip(_rows(pout / "predictions.jsonl"), _rows(pout / "boxes.jsonl")):
-        kept = detect_predict.written(boxes["boxes"], shared, own)
+        kept = rule.written(boxes["boxes"], shared, own)
         assert text["text"] == caption_text(kept, 0.0, caps)
         assert all(b["score"] >= own.get(b["class"], shared) for b in kept)
 

@@ -174,3 +174,67 @@ def test_turning_the_head_off_under_it_names_both_keys():
                                  "stage's head, which detect.enabled=false turns off: set "
                                  "detect.enabled=true (or another finetune.encoder)")
     assert load_config(None, ["detect.enabled=false", "finetune.encoder=radar"]).config
+
+
+def test_written_statements_are_the_written_queries_first_and_nothing_else():
+    """Decision 0236: with `written`, the tokens are the queries the rule writes, nearest
+    first and unscaled, then zeros; a relabelled query states its written class."""
+    logits = torch.full((1, 5, K + 1), -4.0)
+    logits[0, :, 0] = 2.0                                   # every query: most likely a Sedan
+    logits[0, 4, -1] = 6.0                                  # query 4: most likely no object
+    boxes = torch.zeros(1, 5, 8)
+    boxes[0, :, 0] = torch.tensor([0.1, 0.5, 0.3, 0.2, 0.05])
+    written = torch.tensor([[-1, 0, -1, 1, -1]])            # 1 as Sedan, 3 relabelled a truck
+    tok = statements(logits, boxes, 4, written)
+    probs = logits.softmax(-1)[0]
+    assert torch.allclose(tok[0, :2, K + 1], torch.tensor([0.2, 0.5]))   # 3 then 1, unscaled
+    assert tok[0, 2:].abs().sum() == 0                                   # nothing else
+    assert int(tok[0, 0, :K].argmax()) == 1 and int(tok[0, 1, :K].argmax()) == 0
+    assert tok[0, 0, 1] == pytest.approx(float(probs[3, 0]))             # the two swapped
+    assert tok[0, 0, 0] == pytest.approx(float(probs[3, 1]))
+    assert torch.allclose(tok[0, 1, :K + 1], probs[1])
+    assert tok[0, 0, K] == pytest.approx(float(probs[3, K]))             # no-object kept
+    # nothing written: every token is zero
+    assert statements(logits, boxes, 4, torch.full((1, 5), -1)).abs().sum() == 0
+
+
+def test_written_tokens_state_what_detect_predict_writes(detect_small, tmp_path):
+    """The tokens of `head_tokens: written` hold, nearest first, exactly the objects of the
+    head's caption (`detect_predict`'s predictions.jsonl), from the rule chosen on val by the
+    same code; decode's rule file gives the same tokens."""
+    from schemas.detect_predict import DetectPredictConfig
+    from stages import detect_predict
+    from stages.detection.rule import RULE_FILE, choose_on_val, load_rule, save_rule
+    from stages.captioning import parse
+    from stages.captioning.vocab import class_word
+
+    arts = {**detect_small, "detect": _trained_head(detect_small, tmp_path)}
+    cfg, caps = DetectPredictConfig(min_box_score=0.0), CaptionsConfig()
+    pout = tmp_path / "pred"
+    pout.mkdir()
+    predicted = detect_predict.run(cfg, arts, pout, tmp_path / "pred-scratch", captions=caps)
+    rule, val = choose_on_val(arts, cfg, caps)
+    assert rule.threshold == predicted["score_threshold"]
+    assert rule.truck_logit == predicted["truck_logit_threshold"]
+    assert val["f1"] == predicted["metrics"]["val_f1"]
+    save_rule(tmp_path / RULE_FILE, rule, (80.0, 53.0), val)
+    assert load_rule(tmp_path / RULE_FILE) == (rule, (80.0, 53.0))
+
+    texts = {r["frame_id"]: r["text"] for r in map(json.loads,
+                                                   (pout / "predictions.jsonl").open())}
+    ids = list(texts)
+    module, frames = detection_tokens(arts["detect"], arts["align"], arts["project"].path,
+                                      ids, 6, rule)
+    with torch.no_grad():
+        tok = module(torch.stack([frames[i] for i in range(len(ids))]))
+    n_objects = 0
+    for fid, frame_tok in zip(ids, tok):
+        caption = parse.parse(texts[fid], "json", caps.top_k)
+        stated = frame_tok[frame_tok.abs().sum(-1) > 0]
+        assert len(stated) == min(caption.count, 6)
+        for o, t in zip(caption.objects, stated):       # the caption's top-k, in its order
+            assert abs(float(t[K + 1]) * 80.0 - o.range_m) <= 0.501
+            assert abs(float(t[K + 2]) * 53.0 - o.azimuth_deg) <= 0.501
+            assert class_word(CLASSES[int(t[:K].argmax())]) == o.cls
+        n_objects += len(caption.objects)
+    assert n_objects > 0

@@ -171,7 +171,8 @@ finetune:
   encoder: radar_detections  # the detect head's set predictions, a token per query (0233) | radar (the paper's:
                           # the frozen Stage-1 tokens) | camera (baseline: unfrozen ResNet-18, no Stage 1) | radar_scratch | radar_tuned (0215)
   detection_tokens: 16    # radar_detections: tokens, one per detection, nearest first
-  head_tokens: written    # written: what detect_predict's rule writes (0236) | confident: the most object-like queries (0233)
+  head_tokens: written    # written: what detect_predict's rule writes (0236) | confident: the most object-like
+                          # queries (0233) | both: the written, then the others
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0

@@ -22,8 +22,9 @@ class FinetuneConfig(Section):
     detection_tokens: int = Field(16, ge=1, le=4096)
     # radar_detections: written = the detections detect_predict's rule writes (its threshold,
     # NMS and truck relabelling, chosen on val by the same code), the rest zero (decision
-    # 0236); confident = the most object-like queries, scaled by it (decision 0233)
-    head_tokens: Literal["written", "confident"] = "written"
+    # 0236); confident = the most object-like queries, scaled by it (decision 0233); both =
+    # the written ones, then the most object-like others, scaled, with a flag telling them apart
+    head_tokens: Literal["written", "confident", "both"] = "written"
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)

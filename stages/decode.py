@@ -143,10 +143,10 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         from stages.detection.tokens import detection_tokens
 
         rule_file = ft.file(RULE_FILE)      # head_tokens: written (decision 0236)
-        rule_and_fov = load_rule(rule_file) if rule_file.is_file() else ()
+        saved_rule = load_rule(rule_file) if rule_file.is_file() else ()
         encoder, frames = detection_tokens(inputs["detect"], inputs["align"],
                                            inputs["project"].path, frame_ids,
-                                           ft_config["n_tokens"], *rule_and_fov)
+                                           ft_config["n_tokens"], *saved_rule)
         projector = Projector(encoder.dim, vlm.hidden_size, norm)
         features = encode(encoder, frames, "decode: reading the detection head")
     elif ft_config["encoder"] in END_TO_END_RADAR:  # trained in Stage 2 (from scratch / tuned)

@@ -107,14 +107,16 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
         from stages.detection.tokens import encode_detections
 
         rule, fov = None, (captions.max_range_m, captions.max_abs_azimuth_deg)
-        if cfg.head_tokens == "written":
-            rule = written_rule(inputs, out, detect_predict, captions)
+        rest = cfg.head_tokens == "both"
+        if cfg.head_tokens != "confident":
+            rule = written_rule(inputs, out, detect_predict, captions, rest)
         job["features"] = str(encode_detections(inputs, job["frame_ids"], cfg.detection_tokens,
-                                                scratch / "detections.safetensors", rule, fov))
+                                                scratch / "detections.safetensors", rule, fov,
+                                                rest))
         if val:
             job["val_features"] = str(encode_detections(
                 inputs, job["val_frame_ids"], cfg.detection_tokens,
-                scratch / "detections_val.safetensors", rule, fov))
+                scratch / "detections_val.safetensors", rule, fov, rest))
     elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -126,7 +128,7 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
 
 
 def written_rule(inputs: Inputs, out: Path, detect_predict: DetectPredictConfig,
-                 captions: CaptionsConfig):
+                 captions: CaptionsConfig, rest: bool = False):
     """The rule the head's captions are written by, chosen on val as `detect_predict` chooses
     it; saved in the artifact (RULE_FILE) with the captions' FOV, for decode's tokens."""
     from stages.detection.rule import RULE_FILE, choose_on_val, save_rule
@@ -134,7 +136,7 @@ def written_rule(inputs: Inputs, out: Path, detect_predict: DetectPredictConfig,
     rule, val_caption = choose_on_val(inputs, detect_predict, captions)
     out.mkdir(parents=True, exist_ok=True)
     save_rule(out / RULE_FILE, rule, (captions.max_range_m, captions.max_abs_azimuth_deg),
-              val_caption)
+              val_caption, rest)
     log(f"finetune: the head's tokens state what it writes at threshold {rule.threshold} "
         f"(val near F1 {val_caption['near_f1']:.3f})")
     return rule

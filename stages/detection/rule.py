@@ -47,22 +47,24 @@ class Rule:
         return asdict(self)
 
 
-def save_rule(path, rule: Rule, fov: tuple[float, float], val_caption: dict) -> None:
-    """`rule`, the captions' FOV (max range m, max |azimuth| deg) and the val figures it was
-    chosen at, as JSON (atomic)."""
+def save_rule(path, rule: Rule, fov: tuple[float, float], val_caption: dict,
+              rest: bool = False) -> None:
+    """`rule`, the captions' FOV (max range m, max |azimuth| deg), whether the tokens also hold
+    the other queries (`rest`, stages.detection.tokens) and the val figures the rule was chosen
+    at, as JSON (atomic)."""
     from stages.training.checkpoint import write_json_atomic
 
-    write_json_atomic(path, {"rule": rule.to_json(), "fov": list(fov),
+    write_json_atomic(path, {"rule": rule.to_json(), "fov": list(fov), "rest": rest,
                              "val": {k: val_caption[k] for k in ("f1", "near_f1", "range_mae",
                                                                  "azimuth_mae")}})
 
 
-def load_rule(path) -> tuple[Rule, tuple[float, float]]:
-    """(Rule, FOV) from `save_rule`'s file."""
+def load_rule(path) -> tuple[Rule, tuple[float, float], bool]:
+    """(Rule, FOV, rest) from `save_rule`'s file."""
     import json
 
     saved = json.loads(open(path).read())
-    return Rule(**saved["rule"]), tuple(saved["fov"])
+    return Rule(**saved["rule"]), tuple(saved["fov"]), bool(saved.get("rest", False))
 
 
 def written(dets: list[dict], threshold: float,

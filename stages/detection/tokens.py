@@ -40,7 +40,8 @@ RANGE_NODES = int(SCALES["range_m"] // RANGE_STEP_M) + 1                        
 AZIMUTH_NODES = 2 * math.ceil(SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + 1     # -56 .. 56 deg
 
 
-def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = None) -> Tensor:
+def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = None,
+               rest: bool = False) -> Tensor:
     """(B, n, D) tokens from the head's last-layer (logits (B, Q, K+1), boxes (B, Q, 8)), each
     [K+1 class probabilities, 8 box numbers, the range's and the azimuth's tent codes], ordered
     by predicted range (nearest first).
@@ -50,7 +51,10 @@ def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = N
     (decision 0232). `written` (B, Q), the class id each query is written as, -1 for none
     (`DetectionTokens.written`): the written queries first, unscaled, the rest zero, so the
     tokens state exactly the head's caption objects, as the oracle's did (decision 0236); a
-    query the truck classifier relabels has its two classes' probabilities swapped."""
+    query the truck classifier relabels has its two classes' probabilities swapped. `rest`:
+    the slots after the written queries hold the most object-like of the others, scaled by
+    their object probability as without `written`, and a last feature flags the written ones
+    (1) from them (0)."""
     prob = logits.float().softmax(-1)
     boxes = boxes.float()
     n = min(n, prob.shape[1])
@@ -69,8 +73,13 @@ def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = N
     rng = tent(b[..., 0] * (SCALES["range_m"] / RANGE_STEP_M), RANGE_NODES)
     az = tent(b[..., 1] * (SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + AZIMUTH_NODES // 2,
               AZIMUTH_NODES)
-    scale = (1 - p[..., -1:]) if written is None else chosen.gather(1, top)[..., None].float()
-    return torch.cat([p, b, rng, az], -1) * scale
+    if written is None:
+        return torch.cat([p, b, rng, az], -1) * (1 - p[..., -1:])
+    flag = chosen.gather(1, top)[..., None].float()
+    if not rest:
+        return torch.cat([p, b, rng, az], -1) * flag
+    scale = torch.where(flag > 0, flag, 1 - p[..., -1:])
+    return torch.cat([torch.cat([p, b, rng, az], -1) * scale, flag], -1)
 
 
 def tent(position: Tensor, nodes: int) -> Tensor:
@@ -93,23 +102,25 @@ class DetectionTokens(nn.Module):
 
     def __init__(self, encoder: nn.Module, head: nn.Module, features: str, local: str,
                  n_tokens: int, rule=None, trucks: dict | None = None,
-                 axes: tuple | None = None, fov: tuple[float, float] = (80.0, 53.0)) -> None:
+                 axes: tuple | None = None, fov: tuple[float, float] = (80.0, 53.0),
+                 rest: bool = False) -> None:
         super().__init__()
         self.encoder, self.head = encoder, head
         self.features, self.local, self.n_tokens = features, local, n_tokens
         self.rule, self.trucks, self.axes, self.fov = rule, trucks, axes, fov
+        self.rest = rest and rule is not None
         self.requires_grad_(False)
         self.eval()
 
     @property
     def dim(self) -> int:
-        return token_dim(self.head.n_classes)
+        return token_dim(self.head.n_classes) + self.rest
 
     def forward(self, x: Tensor) -> Tensor:
         logits, boxes = self.head(memory_levels(self.encoder, x, self.features,
                                                 self.local))["layers"][-1]
         written = None if self.rule is None else self.written(x, logits, boxes)
-        return statements(logits, boxes, self.n_tokens, written)
+        return statements(logits, boxes, self.n_tokens, written, self.rest)
 
     def written(self, x: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """(B, Q) the class id each query is written as under the rule, -1 for none."""
@@ -150,18 +161,19 @@ def load_head(detect, align, radar):
 
 
 def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
-                     n_tokens: int, rule=None, fov: tuple[float, float] = (80.0, 53.0)):
+                     n_tokens: int, rule=None, fov: tuple[float, float] = (80.0, 53.0),
+                     rest: bool = False):
     """(DetectionTokens, the radar frames of `frame_ids` standardised as the head was trained);
     with a `rule`, the tokens state what it writes (`DetectionTokens`)."""
     radar = radar_set(Path(project_dir), frame_ids, radar_stats(align.path))
     encoder, head, cfg = load_head(detect, align, radar)
     trucks = json.loads(detect.file(CONFIG_FILE).read_text()).get("truck_classifier")
     return DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens, rule, trucks,
-                           radar_axes(radar), fov), radar
+                           radar_axes(radar), fov, rest), radar
 
 
 def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, rule=None,
-                      fov: tuple[float, float] = (80.0, 53.0)) -> Path:
+                      fov: tuple[float, float] = (80.0, 53.0), rest: bool = False) -> Path:
     """The statement tokens (N, n_tokens, D) of `frame_ids` (`inputs`: the stage's artifacts,
     with `detect`, `align` and `project`), computed once into `cache` (fp32: the head was
     trained in it)."""
@@ -169,5 +181,5 @@ def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, 
 
     return cached_tokens(cache, lambda: detection_tokens(inputs["detect"], inputs["align"],
                                                          inputs["project"].path, frame_ids,
-                                                         n_tokens, rule, fov),
+                                                         n_tokens, rule, fov, rest),
                          "reading the detection head")

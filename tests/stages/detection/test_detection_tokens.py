@@ -196,6 +196,12 @@ def test_written_statements_are_the_written_queries_first_and_nothing_else():
     assert tok[0, 0, K] == pytest.approx(float(probs[3, K]))             # no-object kept
     # nothing written: every token is zero
     assert statements(logits, boxes, 4, torch.full((1, 5), -1)).abs().sum() == 0
+    # `rest`: the written ones as before, flagged, then the most object-like others, scaled
+    both = statements(logits, boxes, 4, written, rest=True)
+    assert both.shape == (1, 4, token_dim(K) + 1)
+    assert torch.equal(both[0, :2, :-1], tok[0, :2]) and both[0, :, -1].tolist() == [1, 1, 0, 0]
+    obj = 1 - probs[:, K]
+    assert torch.allclose(both[0, 2:, K + 1], torch.tensor([0.1, 0.3]) * obj[[0, 2]])
 
 
 def test_written_tokens_state_what_detect_predict_writes(detect_small, tmp_path):
@@ -218,7 +224,7 @@ def test_written_tokens_state_what_detect_predict_writes(detect_small, tmp_path)
     assert rule.truck_logit == predicted["truck_logit_threshold"]
     assert val["f1"] == predicted["metrics"]["val_f1"]
     save_rule(tmp_path / RULE_FILE, rule, (80.0, 53.0), val)
-    assert load_rule(tmp_path / RULE_FILE) == (rule, (80.0, 53.0))
+    assert load_rule(tmp_path / RULE_FILE) == (rule, (80.0, 53.0), False)
 
     texts = {r["frame_id"]: r["text"] for r in map(json.loads,
                                                    (pout / "predictions.jsonl").open())}

@@ -36,8 +36,7 @@ from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
 from schemas.detect_predict import DetectPredictConfig
 from stages.detection import rule
-from stages.detection.head import (CONFIG_FILE, Memory, caption_text, one_thread, radar_set,
-                                   radar_stats)
+from stages.detection.head import CONFIG_FILE, caption_text, one_thread
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -64,22 +63,12 @@ def _run(cfg: DetectPredictConfig, inputs: Inputs, out: Path,
          captions: CaptionsConfig) -> dict:
     from stages.common.jsonl import write_jsonl
     from stages.detection.metrics import evaluate
-    from stages.detection.tokens import load_head
     from stages.training.checkpoint import write_json_atomic
 
     out = Path(out)
     t0 = time.perf_counter()
     frames, ids, masked = rule.usable_frames(inputs, SPLITS)
-    stats = radar_stats(inputs["align"].path)
-    encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"],
-                                        radar_set(inputs["project"].path, ids["val"][:1], stats))
-    trucks = rule.truck_classifier(inputs["detect"], cfg)
-    raw, logits = {}, {}
-    for s in SPLITS:
-        if ids[s]:
-            memory = Memory(radar_set(inputs["project"].path, ids[s], stats), encoder,
-                            head_cfg.features, cfg.batch_size, True, s, head_cfg.local)
-            raw[s], logits[s] = rule.head_detections(head, memory, cfg.batch_size, trucks)
+    raw, logits, trucks = rule.head_on_splits(inputs, cfg, ids)
 
     t1 = time.perf_counter()
     val_frames = [frames[f] for f in ids["val"]]

@@ -75,11 +75,28 @@ def written(dets: list[dict], threshold: float,
     return [d for d in dets if d["score"] >= own.get(d["class"], threshold)]
 
 
-def head_detections(head, memory, batch_size: int, trucks: dict | None):
-    """(every query of every frame of `memory` as detections, their truck-classifier logits:
-    [] without a classifier)."""
-    raw = predict(head, memory, batch_size)
-    return raw, frame_truck_logits(trucks, raw, memory, head) if trucks is not None else []
+def head_on_splits(inputs, cfg, ids: dict[str, list[str]]) -> tuple[dict, dict, dict | None]:
+    """The frozen head (`inputs`: a stage's artifacts with `detect`, `align`, `project`) on the
+    frames `ids` (split -> frame ids): (split -> every query of every frame as detections,
+    split -> their truck-classifier logits ([] without one), the classifier or None when
+    `cfg.truck_by_extent` is off). `cfg`: the DetectPredictConfig."""
+    from stages.detection.head import Memory, radar_set, radar_stats
+    from stages.detection.tokens import load_head
+
+    stats = radar_stats(inputs["align"].path)
+    some = next(f for f in ids.values() if f)[:1]       # the frames' geometry, for the head
+    encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"],
+                                        radar_set(inputs["project"].path, some, stats))
+    trucks = truck_classifier(inputs["detect"], cfg)
+    raw, logits = {}, {}
+    for split, frame_ids in ids.items():
+        if frame_ids:
+            memory = Memory(radar_set(inputs["project"].path, frame_ids, stats), encoder,
+                            head_cfg.features, cfg.batch_size, True, split, head_cfg.local)
+            raw[split] = predict(head, memory, cfg.batch_size)
+            logits[split] = (frame_truck_logits(trucks, raw[split], memory, head)
+                             if trucks is not None else [])
+    return raw, logits, trucks
 
 
 def frame_truck_logits(model: dict, dets: list[list[dict]], memory, head) -> list:
@@ -103,7 +120,7 @@ def truck_logits(model: dict, dets: list[list[dict]], power, axes: tuple) -> lis
 def choose(cfg, val_frames: list[dict], raw: list[list[dict]], truck_logits: list,
            trucks: dict | None, captions: CaptionsConfig) -> tuple[Rule, dict]:
     """The rule chosen on the val frames (`cfg`: the DetectPredictConfig; `raw`, `truck_logits`:
-    `head_detections` of those frames; `trucks`: detect's classifier, None to keep the head's
+    `head_on_splits` of those frames; `trucks`: detect's classifier, None to keep the head's
     classes), and the val caption figures at it."""
     sizes = (trucks or {}).get("sizes")
 
@@ -167,18 +184,10 @@ def choose_on_val(inputs, cfg, captions: CaptionsConfig) -> tuple[Rule, dict]:
     """`detect_predict`'s choice of the rule (`cfg`: its config), made on the same val frames
     by the same code, for a stage that reads the head but not `detect_predict` (whose key
     covers the test frames): Stage 2's head tokens (`finetune.head_tokens: written`)."""
-    from stages.detection.head import Memory, radar_set, radar_stats
-    from stages.detection.tokens import load_head
-
     frames, ids, _ = usable_frames(inputs, ("val",))
-    stats = radar_stats(inputs["align"].path)
-    radar = radar_set(inputs["project"].path, ids["val"], stats)
-    encoder, head, head_cfg = load_head(inputs["detect"], inputs["align"], radar)
-    trucks = truck_classifier(inputs["detect"], cfg)
-    memory = Memory(radar, encoder, head_cfg.features, cfg.batch_size, True, "val",
-                    head_cfg.local)
-    raw, logits = head_detections(head, memory, cfg.batch_size, trucks)
-    return choose(cfg, [frames[f] for f in ids["val"]], raw, logits, trucks, captions)
+    raw, logits, trucks = head_on_splits(inputs, cfg, {"val": ids["val"]})
+    return choose(cfg, [frames[f] for f in ids["val"]], raw["val"], logits["val"], trucks,
+                  captions)
 
 
 def gt_objects(frames: list[dict], captions: CaptionsConfig) -> list:

@@ -102,11 +102,13 @@ class DetectionTokens(nn.Module):
 
     def __init__(self, encoder: nn.Module, head: nn.Module, features: str, local: str,
                  n_tokens: int, rule=None, trucks: dict | None = None,
-                 axes: tuple | None = None, fov: tuple[float, float] = (80.0, 53.0),
+                 axes: tuple | None = None, fov: tuple[float, float] | None = None,
                  rest: bool = False) -> None:
         super().__init__()
         self.encoder, self.head = encoder, head
         self.features, self.local, self.n_tokens = features, local, n_tokens
+        if rule is not None and fov is None:
+            raise ValueError("DetectionTokens: a rule needs the captions' FOV (fov)")
         self.rule, self.trucks, self.axes, self.fov = rule, trucks, axes, fov
         self.rest = rest and rule is not None
         self.requires_grad_(False)
@@ -161,7 +163,7 @@ def load_head(detect, align, radar):
 
 
 def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
-                     n_tokens: int, rule=None, fov: tuple[float, float] = (80.0, 53.0),
+                     n_tokens: int, rule=None, fov: tuple[float, float] | None = None,
                      rest: bool = False):
     """(DetectionTokens, the radar frames of `frame_ids` standardised as the head was trained);
     with a `rule`, the tokens state what it writes (`DetectionTokens`)."""
@@ -173,7 +175,7 @@ def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
 
 
 def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, rule=None,
-                      fov: tuple[float, float] = (80.0, 53.0), rest: bool = False) -> Path:
+                      fov: tuple[float, float] | None = None, rest: bool = False) -> Path:
     """The statement tokens (N, n_tokens, D) of `frame_ids` (`inputs`: the stage's artifacts,
     with `detect`, `align` and `project`), computed once into `cache` (fp32: the head was
     trained in it)."""

@@ -230,7 +230,7 @@ def test_written_tokens_state_what_detect_predict_writes(detect_small, tmp_path)
                                                    (pout / "predictions.jsonl").open())}
     ids = list(texts)
     module, frames = detection_tokens(arts["detect"], arts["align"], arts["project"].path,
-                                      ids, 6, rule)
+                                      ids, 6, rule, (caps.max_range_m, caps.max_abs_azimuth_deg))
     with torch.no_grad():
         tok = module(torch.stack([frames[i] for i in range(len(ids))]))
     n_objects = 0

@@ -40,6 +40,11 @@ class FinetuneConfig(Section):
     # stays at `precision`): a ResNet-18 forward+backward is ~4x faster in bf16 on AMX.
     encoder_precision: Precision = "float32"
     epochs: Epochs | None = None  # None = the encoder's own (ENCODER_DEFAULTS)
+    # The caption loss's weight on class-word tokens ("sedan", "truck"), 1 on the others; 1 = the
+    # plain token mean. A class word is one token of about 14 per object, and 71 % of the demo's
+    # train objects are sedans: at weight 1 the LM never learns to copy a truck (decision 0237).
+    # None = the encoder's own (ENCODER_DEFAULTS)
+    class_weight: float | None = Field(None, gt=0, le=100)
     batch_size: BatchSize = 16  # global batch (split over nproc ranks)
     lr: LearningRate = 2e-3  # LoRA; decision 0084; a 3B model wants ~2e-4
     # projector (+ camera encoder); None = lr (decision 0085)
@@ -77,9 +82,10 @@ class FinetuneConfig(Section):
 # Stage 2's recipe per encoder where it is not set. The paper's: LoRA on q/k, 4 epochs (chosen
 # on the frozen encoder's val caption loss, decision 0213). The head's statements are copied
 # into the caption only with LoRA on every projection (decision 0232), and their val figures
-# improve up to 12 epochs (decision 0233).
-PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk"}
-ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all"}}
+# improve up to 12 epochs (decision 0233); its class words weigh 3 in the loss (decision 0237).
+PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0}
+ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all",
+                                         "class_weight": 3.0}}
 
 
 class FinetuneOutputs(Outputs):

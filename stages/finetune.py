@@ -225,6 +225,7 @@ def train_job(job: dict) -> dict:
     if ctx.world > 1 and captioner.encoder is not None:
         ddp.convert_batchnorm(captioner.encoder)
     get, targets = sensor_inputs(job, cfg, "", tok)
+    weights = caption_weights(tok, job["captions"], cfg.class_weight)
     get_val, val_targets = sensor_inputs(job, cfg, "val_", tok)
     # Two learning rates: the LoRA matrices nudge a frozen LM, while the projector (and the
     # camera baseline's encoder) must carry the sensor's content into it (decision 0085).
@@ -266,7 +267,8 @@ def train_job(job: dict) -> dict:
             batches = epoch_batches(lengths, cfg.batch_size, cfg.seed, epoch, cfg.length_group)
         idx = batches[i][ctx.rank::ctx.world]
         with autocast:
-            loss = captioner(get(idx).to(dev), [targets[j] for j in idx])
+            loss = captioner(get(idx).to(dev), [targets[j] for j in idx],
+                             None if weights is None else [weights[j] for j in idx])
             if cfg.length_group:
                 # A grouped batch's token mean would weigh the tokens of short captions far more
                 # than long ones'; scaled by its share of tokens, every caption token weighs the
@@ -355,6 +357,16 @@ def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str, tok):
 
     cams = CameraFrames(job[f"{prefix}camera_frames"], cfg.camera_size)
     return (lambda idx: torch.stack([cams[i] for i in idx])), targets
+
+
+def caption_weights(tok, captions: list[str], class_weight: float) -> list[list[float]] | None:
+    """Per target id of each caption, `class_weight` on class words and 1 elsewhere; None at
+    weight 1 (the plain token mean). The val loss stays unweighted, comparable across weights."""
+    if class_weight == 1:
+        return None
+    from stages.vlm.prompts import class_word_mask
+
+    return [[class_weight if m else 1.0 for m in class_word_mask(tok, c)] for c in captions]
 
 
 def mean_caption_loss(captioner, get, targets, batch_size: int, autocast, dev) -> float:

@@ -180,6 +180,7 @@ finetune:
   precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
   encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
   epochs: null            # null: the encoder's own: radar_detections 12 (0233), else 4 (chosen on the val caption loss, 0213)
+  class_weight: null      # null: the encoder's own: radar_detections 3, else 1: the loss weight of class-word tokens (0237)
   batch_size: 16
   lr: 0.002
   projector_lr: null      # null: same as lr

@@ -6,7 +6,7 @@ import torch
 from torch import Tensor, nn
 
 from .generate import greedy
-from .prompts import build_inputs, prompt_ids
+from .prompts import build_inputs, prompt_ids, weighted_caption_loss
 
 
 class RadarCaptioner(nn.Module):
@@ -36,11 +36,17 @@ class RadarCaptioner(nn.Module):
             features = features.float()
         return self.projector(features)
 
-    def forward(self, features: Tensor, targets: list[list[int]]) -> Tensor:
-        """Mean cross-entropy over the caption tokens of the batch."""
+    def forward(self, features: Tensor, targets: list[list[int]],
+                weights: list[list[float]] | None = None) -> Tensor:
+        """Mean cross-entropy over the caption tokens of the batch; with `weights` (one per
+        target id), their weighted mean."""
         batch = build_inputs(self.lm, self.prompt, self.tokens(features), targets, self.pad_id,
-                             self.image_pad_id)
-        return self.lm(**batch, use_cache=False).loss
+                             self.image_pad_id, weights)
+        if weights is None:
+            return self.lm(**batch, use_cache=False).loss
+        labels, loss_weights = batch.pop("labels"), batch.pop("loss_weights")
+        return weighted_caption_loss(self.lm(**batch, use_cache=False).logits, labels,
+                                     loss_weights)
 
     @torch.no_grad()
     def generate(self, radar_tokens: Tensor, max_new_tokens: int) -> list[list[int]]:

@@ -42,12 +42,26 @@ def target_ids(tokenizer, caption: str) -> list[int]:
     return tokenizer(caption, add_special_tokens=False)["input_ids"] + [tokenizer.eos_token_id]
 
 
+def class_word_mask(tokenizer, caption: str) -> list[bool]:
+    """For each of `target_ids(tokenizer, caption)`, whether it is (part of) a class word: a
+    surface form of `stages.captioning.vocab` ("sedan", "pedestrian group", "trucks"), found in
+    the text and mapped to the ids by their character offsets, so any tokenizer and either
+    caption format is covered (the JSON key "class" is not a class word)."""
+    from stages.captioning.vocab import CLASS_RE
+
+    spans = [m.span() for m in CLASS_RE.finditer(caption.lower())]
+    offsets = tokenizer(caption, add_special_tokens=False,
+                        return_offsets_mapping=True)["offset_mapping"]
+    return [any(s < end and start < e for s, e in spans) for start, end in offsets] + [False]
+
+
 def build_inputs(model, prompt: list[int], radar, targets: list[list[int]] | None, pad_id: int,
-                 image_pad_id: int):
+                 image_pad_id: int, weights: list[list[float]] | None = None):
     """Left-padded `inputs_embeds`, attention mask, position ids and labels for a batch.
 
     radar: (B, N, H) projected tokens, N = number of image pads in `prompt`. Labels are -100
-    everywhere except the target ids (loss on caption tokens only)."""
+    everywhere except the target ids (loss on caption tokens only). `weights`, one per target
+    id: also `loss_weights` (B, L), aligned with the labels, 0 where they are -100."""
     import torch
 
     b = radar.shape[0]
@@ -57,20 +71,42 @@ def build_inputs(model, prompt: list[int], radar, targets: list[list[int]] | Non
     ids = torch.full((b, length), pad_id, dtype=torch.long)
     mask = torch.zeros((b, length), dtype=torch.long)
     labels = torch.full((b, length), -100, dtype=torch.long)
+    loss_weights = torch.zeros((b, length)) if weights is not None else None
     for i, (s, t) in enumerate(zip(seqs, targets)):
         start = length - len(s)
         ids[i, start:] = torch.tensor(s)
         mask[i, start:] = 1
         if t:
             labels[i, length - len(t):] = torch.tensor(t)
+            if loss_weights is not None:
+                if len(weights[i]) != len(t):
+                    raise ValueError(f"target {i}: {len(weights[i])} loss weights for "
+                                     f"{len(t)} ids")
+                loss_weights[i, length - len(t):] = torch.tensor(weights[i])
     embed = model.get_input_embeddings()
     device = embed.weight.device
     ids, mask, labels = ids.to(device), mask.to(device), labels.to(device)
     embeds = embed(ids)
     slot = (ids == image_pad_id).unsqueeze(-1).expand_as(embeds)
     embeds = embeds.masked_scatter(slot, radar.to(embeds.dtype).reshape(-1))
-    return {"inputs_embeds": embeds, "attention_mask": mask, "position_ids": positions(mask),
-            "labels": labels}
+    batch = {"inputs_embeds": embeds, "attention_mask": mask, "position_ids": positions(mask),
+             "labels": labels}
+    if loss_weights is not None:
+        batch["loss_weights"] = loss_weights.to(device)
+    return batch
+
+
+def weighted_caption_loss(logits, labels, loss_weights):
+    """Cross-entropy of each next token, weighted and averaged over the supervised ones: with
+    all weights 1 it is the model's own (shifted, mean over labels that are not -100)."""
+    import torch
+
+    logits, labels, w = logits[:, :-1].float(), labels[:, 1:], loss_weights[:, 1:]
+    ce = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]),
+                                           labels.reshape(-1), ignore_index=-100,
+                                           reduction="none")
+    w = w.reshape(-1) * (labels.reshape(-1) != -100)
+    return (ce * w).sum() / w.sum().clamp(min=1e-12)
 
 
 def positions(mask):

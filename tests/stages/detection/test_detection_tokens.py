@@ -162,6 +162,8 @@ def test_the_stages_read_detect_only_for_radar_detections():
     assert (reads.finetune.epochs, reads.finetune.lora_modules) == (12, "all")
     assert (plain.finetune.epochs, plain.finetune.lora_modules) == (4, "qk")
     assert PipelineConfig(finetune={"epochs": 3, "lora_modules": "qk"}).finetune.epochs == 3
+    # the head's captioner weighs class words up (decision 0237); the paper's Stage 2 does not
+    assert (reads.finetune.class_weight, plain.finetune.class_weight) == (3.0, 1.0)
 
 
 def test_turning_the_head_off_under_it_names_both_keys():

@@ -123,6 +123,53 @@ def test_labels_cover_caption_tokens_only(tiny_vlm):
     assert b["attention_mask"][1, 0] == 0 and b["position_ids"][1][b["attention_mask"][1].bool()][0] == 0
 
 
+@pytest.mark.parametrize("caption, words", [
+    ('{"count":2,"objects":[{"class":"pedestrian group","azimuth_deg":-3,"range_m":12},'
+     '{"class":"sedan","azimuth_deg":20,"range_m":41}]}', ["pedestrian group", "sedan"]),
+    ("There are 3 objects: two trucks to the left at 12 m, then a sedan ahead at 30 m.",
+     ["trucks", "sedan"]),
+])
+def test_class_word_mask_marks_the_class_words_only(tiny_vlm, caption, words):
+    from stages.vlm.prompts import class_word_mask, target_ids
+
+    tok = _captioner(tiny_vlm[3])[1]
+    ids, mask = target_ids(tok, caption), class_word_mask(tok, caption)
+    assert len(mask) == len(ids) and not mask[-1]            # the end-of-turn id is no class
+    runs, run = [], []
+    for i, m in zip(ids, mask):
+        if m:
+            run.append(i)
+        elif run:
+            runs, run = runs + [run], []
+    assert [tok.decode(r).strip(' "') for r in runs] == words  # not the JSON key "class"
+
+
+def test_weighted_caption_loss(tiny_vlm):
+    """Weights 1 give the model's own loss; a weight on one token alone gives that token's
+    cross-entropy, computed here from the logits independently."""
+    from stages.vlm.prompts import build_inputs, target_ids
+
+    cap, tok = _captioner(tiny_vlm[3])
+    _, _, records, _ = tiny_vlm
+    targets = [target_ids(tok, r["json"]) for r in records[:3]]
+    feats = torch.randn(3, 4, 512)
+    with torch.no_grad():
+        plain = cap(feats, targets)
+        ones = cap(feats, targets, [[1.0] * len(t) for t in targets])
+        twos = cap(feats, targets, [[2.0] * len(t) for t in targets])
+        assert torch.allclose(plain, ones, atol=1e-6) and torch.allclose(ones, twos, atol=1e-6)
+        one_hot = [[0.0] * len(t) for t in targets]
+        one_hot[1][2] = 1.0
+        single = cap(feats, targets, one_hot)
+        b = build_inputs(cap.lm, cap.prompt, cap.tokens(feats), targets, cap.pad_id,
+                         cap.image_pad_id)
+        logits = cap.lm(**{k: v for k, v in b.items() if k != "labels"}).logits
+        pos = b["labels"].shape[1] - len(targets[1]) + 2       # the token's place in row 1
+        expected = -logits[1, pos - 1].log_softmax(-1)[targets[1][2]]
+        assert torch.allclose(single, expected, atol=1e-5)
+        assert not torch.allclose(single, plain, atol=1e-3)
+
+
 def test_finetune_step_decreases_loss(tiny_vlm):
     from stages.vlm.prompts import target_ids
 

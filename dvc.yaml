@@ -189,6 +189,7 @@ stages:
     - stages/training/__init__.py
     - stages/training/ddp.py
     - stages/training/optim.py
+    - stages/training/precision.py
     - stages/training/schedule.py
     - stages/vlm/__init__.py
     - stages/vlm/configs.py

@@ -20,11 +20,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 
-def build(args):
+def build(args, precision: str = "float32"):
     import torch
     from transformers import Qwen2_5_VLForConditionalGeneration
 
     from stages.nn.projector import Projector
+    from stages.training.precision import attention
     from stages.vlm.configs import qwen25_vl_3b_config, small_config
     from stages.vlm.lora import add_lora
 
@@ -35,11 +36,12 @@ def build(args):
         config, hidden = small_config(args.vocab, args.hidden, args.layers), args.hidden
         dtype = torch.float32
     dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    with dev:
-        model = Qwen2_5_VLForConditionalGeneration(config).to(dtype)
+    with dev:  # the attention kernel the stages pick for this precision (decision 0238)
+        model = Qwen2_5_VLForConditionalGeneration._from_config(
+            config, attn_implementation=args.attention or attention(precision, dev)).to(dtype)
     if args.paper_3b:
         model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
-    lm = add_lora(model, r=16)
+    lm = add_lora(model, r=16, modules=args.lora_modules)
     projector = Projector(512, hidden).to(dev)
     return lm, projector, dev, dtype
 
@@ -62,6 +64,10 @@ def main() -> None:
                    help="captions per greedy loop (default: decode.batch_size's)")
     p.add_argument("--max-new-tokens", type=int, default=70)
     p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--attention", choices=["sdpa", "eager"], default=None,
+                   help="attention kernel (default: the stages' choice for the precision)")
+    p.add_argument("--lora-modules", choices=["qk", "attention", "all"], default="all",
+                   help="LoRA placement (default: radar_detections' own, decision 0227)")
     p.add_argument("--precision", choices=["float32", "bfloat16", "both"], default="both",
                    help="autocast of the demo-size LM (the 3B config always runs in bf16)")
     args = p.parse_args()
@@ -97,7 +103,7 @@ def run(args, precision: str) -> dict:
     from stages.vlm.prompts import build_inputs
 
     torch.manual_seed(0)
-    lm, projector, dev, dtype = build(args)
+    lm, projector, dev, dtype = build(args, precision)
     vocab = lm.get_input_embeddings().weight.shape[0]
     pad, image_pad = 0, 1
     prompt = torch.randint(3, vocab, (args.prompt,)).tolist()
@@ -135,7 +141,7 @@ def run(args, precision: str) -> dict:
     result = {"device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu",
               "threads": torch.get_num_threads(), "config": "qwen2.5-vl-3b" if args.paper_3b
               else f"small(h={args.hidden}, layers={args.layers}, vocab={args.vocab})",
-              "precision": precision, "batch": args.batch, "seq_len": len(prompt) + args.caption,
+              "precision": precision, "attention": lm.config._attn_implementation, "batch": args.batch, "seq_len": len(prompt) + args.caption,
               "train_step_s": train_s,
               "train_gflops": counter.get_total_flops() / train_s / 1e9,
               "train_tokens_per_s": args.batch * (len(prompt) + args.caption) / train_s}

@@ -33,9 +33,10 @@ class FinetuneConfig(Section):
     # attention = + v_proj, o_proj; all = + the MLP (decision 0227); None = the encoder's own
     # (ENCODER_DEFAULTS)
     lora_modules: Literal["qk", "attention", "all"] | None = None
-    # float32: the demo LM (H = 128) trains 0.90x as fast under bf16 autocast (decision 0201);
-    # auto: bf16 where the hardware has bf16 units. A bf16/fp16 `vlm.dtype` autocasts regardless.
-    precision: Precision = "float32"
+    # auto: bf16 autocast where the hardware has bf16 units, with eager attention on a CPU and
+    # the projector in fp32: the demo LM's epoch 1.5x as fast at val F1 -0.005 (decision 0238).
+    # A bf16/fp16 `vlm.dtype` autocasts regardless.
+    precision: Precision = "auto"
     # The trainable encoder of the camera / radar_scratch baselines under bf16 autocast (the LM
     # stays at `precision`): a ResNet-18 forward+backward is ~4x faster in bf16 on AMX.
     encoder_precision: Precision = "float32"

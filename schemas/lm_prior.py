@@ -8,8 +8,8 @@ from typing import Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from .base import (BatchSize, Count, Fraction, LearningRate, Outputs, Procs, Section, Seed, Steps,
-                   holdout_below_corpus)
+from .base import (BatchSize, Count, Fraction, LearningRate, Outputs, Precision, Procs, Section,
+                   Seed, Steps, holdout_below_corpus)
 
 
 class LmPriorConfig(Section):
@@ -24,6 +24,9 @@ class LmPriorConfig(Section):
     kv_heads: int = Field(2, ge=1, le=256)
     batch_size: BatchSize = 32
     lr: LearningRate = 2e-3
+    # bf16 autocast (+ eager attention on a CPU) trains 1.7x as fast, but Stage 2 on that LM
+    # places objects worse on val (near share 0.58 vs 0.66, decision 0238)
+    precision: Precision = "float32"
     # VLM pretraining (decision 0200): the model's own vision tower + merger learn, jointly with
     # the LM, to caption rendered random scenes (none a dataset frame) in the captions format.
     # On: Stage 2's val caption loss 0.362 vs 0.384 text-only, val F1 0.577 vs 0.571 (decision
@@ -76,4 +79,5 @@ class LmPriorOutputs(Outputs):
     n_params: int = 0
     vision: bool = False   # pretrained as a VLM on rendered scenes
     n_scenes: int = 0
+    precision_used: str = "float32"   # what `precision` resolved to on the machine that ran it
     metrics: dict[str, float] = {}

@@ -117,6 +117,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     from stages.nn.camera_encoder import CameraEncoder
     from stages.nn.projector import Projector
     from stages.training.checkpoint import load_align
+    from stages.training.precision import attention
     from stages.vlm.captioner import RadarCaptioner
     from stages.vlm.features import encode
     from stages.vlm.loading import load_vlm, vlm_dirs
@@ -124,7 +125,8 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
 
     ft = inputs["finetune"]
     ft_config = json.loads(ft.file("config.json").read_text())
-    model, tok = load_vlm(*vlm_dirs(vlm, inputs), dtype=vlm.dtype, hidden_size=vlm.hidden_size)
+    model, tok = load_vlm(*vlm_dirs(vlm, inputs), dtype=vlm.dtype, hidden_size=vlm.hidden_size,
+                          attention=attention(precision, device()))
     # Folded into the base weights (W + s·B·A): the same function with one matmul per projection
     # instead of three plus a scale and an add, which the greedy loop's one-token steps are
     # bound by (decision 0234).

@@ -156,12 +156,13 @@ def build_captioner(job: dict, trainable: bool):
     from stages.nn.projector import Projector
     from stages.training.checkpoint import load_align
     from stages.vlm.captioner import RadarCaptioner
+    from stages.training.precision import attention
     from stages.vlm.loading import load_vlm
     from stages.vlm.lora import add_lora
 
     cfg, vlm = job["cfg"], job["vlm"]
     model, tok = load_vlm(Path(job["model_dir"]), Path(job["tokenizer_dir"]), vlm["dtype"],
-                          vlm["hidden_size"])
+                          vlm["hidden_size"], attention(job["precision"], device()))
     if cfg.get("gradient_checkpointing"):
         model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
     lm = add_lora(model, cfg["lora_r"], cfg["lora_alpha"], cfg["lora_dropout"],

@@ -92,6 +92,7 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     import torch
 
     from stages.training import optim
+    from stages.training.precision import attention, autocast, resolve
     from stages.training.schedule import warmup_capped_cosine
     from stages.vlm.configs import small_config
     from stages.vlm.data import FORMATS, caption_format, read_captions, split
@@ -121,6 +122,8 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
                            cfg.vision_layers, cfg.vision_heads) if own_tower else None)
     config = small_config(len(tok), vlm.hidden_size, cfg.layers, cfg.heads, cfg.kv_heads,
                           token_ids=special_ids(tok), vision=tower)
+    precision = resolve(cfg.precision)
+    config._attn_implementation = attention(precision)  # eager under bf16 on a CPU (0238)
     model = Qwen2_5_VLForConditionalGeneration(config)
     if not own_tower:
         model.model.visual.requires_grad_(False)  # never run: radar tokens take the image slot
@@ -184,10 +187,11 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
     for step in track(range(cfg.steps), f"lm_prior: {what}"):
         n_image = cfg.batch_size - n_text
         loss = 0.0
-        if n_text:
-            loss = text_loss(n_text) * (n_text / cfg.batch_size)
-        if n_image:
-            loss = loss + image_loss(n_image) * (n_image / cfg.batch_size)
+        with autocast(precision):  # weights, optimiser state and the loss stay fp32
+            if n_text:
+                loss = text_loss(n_text) * (n_text / cfg.batch_size)
+            if n_image:
+                loss = loss + image_loss(n_image) * (n_image / cfg.batch_size)
         losses.append(optim.step(opt, loss, params,
                                  [cfg.lr * warmup_capped_cosine(step, cfg.steps, warmup)],
                                  clip=1.0))
@@ -216,7 +220,7 @@ def run(cfg: LmPriorConfig, inputs: Inputs, out: Path, scratch: Path,
         save_file(merger.state_dict(), str(out / "merger.safetensors"))
     return {"vocab_size": len(tok), "n_params": sum(p.numel() for p in model.parameters()),
             "vision": cfg.vision, "n_scenes": cfg.corpus_size if cfg.vision else 0,
-            "metrics": metrics}
+            "precision_used": precision, "metrics": metrics}
 
 
 def siglip_tower(inputs: Inputs, hidden_size: int):

@@ -155,6 +155,7 @@ lm_prior:
   kv_heads: 2
   batch_size: 32
   lr: 0.002
+  precision: float32      # auto: bf16, 1.7x as fast, but Stage 2 places objects worse on val (0238)
   vision: true            # pretrain as a VLM, own vision tower on rendered scenes (0200, 0213)
   vision_tower: own       # own = its ViT from scratch; siglip = siglip_prior's tower, frozen (0218)
   corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)
@@ -177,7 +178,7 @@ finetune:
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
   lora_modules: null      # null: the encoder's own (radar_detections: all; else qk) | qk: the paper's q_proj, k_proj; attention: + v, o; all: + the MLP (0227)
-  precision: float32      # bf16 autocast trains this small LM 0.90x as fast (decision 0201)
+  precision: auto         # bf16 autocast + eager attention where the CPU has bf16: 1.5x per epoch (0238)
   encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
   epochs: null            # null: the encoder's own: radar_detections 12 (0233), else 4 (chosen on the val caption loss, 0213)
   class_weight: null      # null: the encoder's own: radar_detections 3, else 1: the loss weight of class-word tokens (0237)
@@ -198,7 +199,7 @@ decode:
   batch_size: 128         # one greedy loop for 128 captions: 1.5x the captions/s of 32 (decision 0234)
   swap_test: true         # decode again with the radar input replaced by zeros and by noise
   seed: 0
-  precision: float32      # bf16 autocast decodes this small LM 0.71x as fast (decision 0201)
+  precision: auto         # bf16 + eager attention where the CPU has bf16: 1.18x the captions/s (0238)
   splits: [val, test]     # captioned; both, so -s score.split=val reruns only score
 
 score:

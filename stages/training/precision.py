@@ -56,6 +56,16 @@ def autocast(precision: str, device=None):
     return contextlib.nullcontext()
 
 
+def attention(precision: str, device=None) -> str:
+    """The transformers attention kernel for a model run in `precision` (resolved) on `device`.
+
+    "eager" (two batched matmuls and a softmax) under bf16 on a CPU: there torch's fused
+    attention kernel runs slower in bf16 than in fp32, while the eager matmuls use the bf16
+    units (decision 0238). "sdpa" (transformers' default) everywhere else."""
+    kind = getattr(device, "type", device) or "cpu"
+    return "eager" if kind == "cpu" and resolve(precision, device) == "bfloat16" else "sdpa"
+
+
 def matmul_peak_gflops(dtype: str = "bfloat16", n: int = 1024, seconds: float = 0.5) -> float:
     """The machine's measured dense-matmul rate (GFLOP/s) in `dtype` with torch's threads: the
     peak a training benchmark's achieved rate is judged against (measure it in the same run)."""

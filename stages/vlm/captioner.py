@@ -34,7 +34,10 @@ class RadarCaptioner(nn.Module):
             with autocast(self.encoder_precision, features.device):
                 features = self.encoder(features)
             features = features.float()
-        return self.projector(features)
+        # In fp32 under any autocast, as `decode` runs it: the head's statements carry ranges
+        # and azimuths as numbers, which bf16 would round to steps of 0.25-0.5 (decision 0238).
+        with torch.autocast(features.device.type, enabled=False):
+            return self.projector(features.float())
 
     def forward(self, features: Tensor, targets: list[list[int]],
                 weights: list[list[float]] | None = None) -> Tensor:

@@ -31,15 +31,17 @@ def vlm_dirs(vlm_cfg, inputs) -> tuple[Path, Path]:
 
 
 def load_vlm(model_dir: Path, tokenizer_dir: Path | None = None, dtype: str = "float32",
-             hidden_size: int | None = None):
+             hidden_size: int | None = None, attention: str = "sdpa"):
     """Load `Qwen2_5_VLForConditionalGeneration` + tokenizer offline, frozen and in eval mode.
 
     `hidden_size` (the `vlm.hidden_size` key) is checked against the checkpoint, since the
-    projector's output width is built from it."""
+    projector's output width is built from it. `attention` is the attention kernel
+    (`stages.training.precision.attention`: eager for bf16 on a CPU)."""
     from transformers import AutoTokenizer, Qwen2_5_VLForConditionalGeneration
 
     model = Qwen2_5_VLForConditionalGeneration.from_pretrained(
-        str(model_dir), local_files_only=True, dtype=torch_dtype(dtype))
+        str(model_dir), local_files_only=True, dtype=torch_dtype(dtype),
+        attn_implementation=attention)
     actual = model.config.text_config.hidden_size
     if hidden_size is not None and actual != hidden_size:
         raise ValueError(f"vlm.hidden_size={hidden_size} but {model_dir}/config.json has text "

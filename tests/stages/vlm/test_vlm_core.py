@@ -2,6 +2,8 @@
 label masking, batched decoding."""
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -245,3 +247,76 @@ def test_trainable_encoder_precision_autocasts_only_the_encoder(tiny_vlm, precis
     assert seen == [inner] and tokens.dtype == torch.float32
     tokens.sum().backward()
     assert enc.lin.weight.grad is not None and torch.isfinite(enc.lin.weight.grad).all()
+
+
+def test_attention_kernel_follows_the_precision(monkeypatch):
+    """Decision 0238: eager attention under bf16 on a CPU (torch's fused CPU kernel is slower in
+    bf16 than in fp32); transformers' sdpa in fp32 and on a GPU; `auto` resolves first."""
+    from stages.training import precision
+
+    assert precision.attention("bfloat16", "cpu") == "eager"
+    assert precision.attention("float32", "cpu") == "sdpa"
+    assert precision.attention("bfloat16", "cuda") == "sdpa"
+    for has, kernel in ((True, "eager"), (False, "sdpa")):
+        monkeypatch.setattr(precision, "cpu_has_bf16", lambda has=has: has)
+        assert precision.attention("auto", torch.device("cpu")) == kernel
+
+
+def test_eager_attention_gives_the_sdpa_loss(tiny_vlm):
+    """The loading path honours `attention`, and the two kernels compute the same function:
+    equal fp32 losses; under bf16 autocast the eager loss stays within bf16's rounding."""
+    from stages.vlm.loading import load_vlm
+    from stages.vlm.prompts import build_inputs, prompt_ids, target_ids
+
+    art, records = tiny_vlm[3], tiny_vlm[2]
+    losses = {}
+    for kernel in ("sdpa", "eager"):
+        model, tok = load_vlm(art.file("model"), art.file("tokenizer"), attention=kernel)
+        assert model.config._attn_implementation == kernel
+        torch.manual_seed(0)
+        radar = torch.randn(len(records[:6]), 4, 64)
+        batch = build_inputs(model, prompt_ids(tok, "json", 4), radar,
+                             [target_ids(tok, r["json"]) for r in records[:6]],
+                             tok.pad_token_id, tok.convert_tokens_to_ids("<|image_pad|>"))
+        with torch.no_grad():
+            losses[kernel] = float(model(**batch, use_cache=False).loss)
+            if kernel == "eager":
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    losses["eager-bf16"] = float(model(**batch, use_cache=False).loss)
+    assert losses["eager"] == pytest.approx(losses["sdpa"], abs=1e-5)
+    assert losses["eager-bf16"] == pytest.approx(losses["sdpa"], rel=0.03)
+    assert losses["eager-bf16"] != losses["eager"]  # autocast did run the matmuls in bf16
+
+
+def test_projector_runs_in_fp32_under_autocast(tiny_vlm):
+    """Decision 0238: Stage 2 trains under bf16 autocast, but the projector reads the head's
+    numeric statements (range, azimuth) in fp32, exactly as `decode` projects them."""
+    cap, _ = _captioner(tiny_vlm[3])
+    features = torch.randn(3, 4, 512) * 40
+    expected = cap.projector(features)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        tokens = cap.tokens(features)
+        rounded = cap.projector(features)
+    assert tokens.dtype == torch.float32 and torch.equal(tokens, expected)
+    assert rounded.dtype == torch.bfloat16  # what it would be without the guard
+
+
+def test_lm_prior_trains_under_bf16(tmp_path):
+    """`lm_prior.precision: bfloat16` trains under autocast with eager attention, records what
+    it ran in, and saves fp32 weights that load through the real path."""
+    from stage2_synth import captions_artifact
+
+    from schemas.captions import CaptionsConfig
+    from schemas.lm_prior import LmPriorConfig
+    from stages import lm_prior
+    from stages.vlm.loading import load_vlm
+
+    cap, _ = captions_artifact(tmp_path / "captions", 24, 8, "json")
+    cfg = LmPriorConfig(steps=4, vocab_size=384, layers=1, batch_size=8, vision=False,
+                        precision="bfloat16")
+    out = lm_prior.run(cfg, {"captions": cap}, tmp_path / "lm", tmp_path / "scratch",
+                       vlm=VlmConfig(hidden_size=64), captions=CaptionsConfig())
+    assert out["precision_used"] == "bfloat16"
+    assert all(map(math.isfinite, (out["metrics"]["loss_first"], out["metrics"]["loss_final"])))
+    model, _ = load_vlm(tmp_path / "lm" / "model", tmp_path / "lm" / "tokenizer")
+    assert {p.dtype for p in model.parameters()} == {torch.float32}

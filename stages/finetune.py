@@ -109,7 +109,7 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
         rule, fov = None, (captions.max_range_m, captions.max_abs_azimuth_deg)
         rest = cfg.head_tokens == "both"
         if cfg.head_tokens != "confident":
-            rule = written_rule(inputs, out, detect_predict, captions, rest)
+            rule = written_rule(inputs, out, detect_predict, captions, fov, rest)
         job["features"] = str(encode_detections(inputs, job["frame_ids"], cfg.detection_tokens,
                                                 scratch / "detections.safetensors", rule, fov,
                                                 rest))
@@ -128,15 +128,14 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
 
 
 def written_rule(inputs: Inputs, out: Path, detect_predict: DetectPredictConfig,
-                 captions: CaptionsConfig, rest: bool = False):
+                 captions: CaptionsConfig, fov: tuple[float, float], rest: bool = False):
     """The rule the head's captions are written by, chosen on val as `detect_predict` chooses
     it; saved in the artifact (RULE_FILE) with the captions' FOV, for decode's tokens."""
     from stages.detection.rule import RULE_FILE, choose_on_val, save_rule
 
     rule, val_caption = choose_on_val(inputs, detect_predict, captions)
     out.mkdir(parents=True, exist_ok=True)
-    save_rule(out / RULE_FILE, rule, (captions.max_range_m, captions.max_abs_azimuth_deg),
-              val_caption, rest)
+    save_rule(out / RULE_FILE, rule, fov, val_caption, rest)
     log(f"finetune: the head's tokens state what it writes at threshold {rule.threshold} "
         f"(val near F1 {val_caption['near_f1']:.3f})")
     return rule
@@ -155,8 +154,8 @@ def build_captioner(job: dict, trainable: bool):
     from stages.nn.camera_encoder import CameraEncoder
     from stages.nn.projector import Projector
     from stages.training.checkpoint import load_align
-    from stages.vlm.captioner import RadarCaptioner
     from stages.training.precision import attention
+    from stages.vlm.captioner import RadarCaptioner
     from stages.vlm.loading import load_vlm
     from stages.vlm.lora import add_lora
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import atexit
 import hashlib
 import json
-import os
 import sys
 from collections.abc import Iterator, Mapping
 from pathlib import Path

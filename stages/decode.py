@@ -73,10 +73,11 @@ def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
     out.mkdir(parents=True, exist_ok=True)
     runs = {"predictions.jsonl": features}
     if cfg.swap_test:  # the radar (or camera) input tensor replaced, then encoded as usual
+        ft_config = json.loads(inputs["finetune"].file("config.json").read_text())
         for kind in SUBSTITUTES:
-            runs[f"predictions_{kind}.jsonl"] = encode(encoder, frames, f"decode: {kind} input",
-                                                       substitute=kind, seed=cfg.seed,
-                                                       precision=precision)
+            runs[f"predictions_{kind}.jsonl"] = encode(
+                encoder, frames, f"decode: {kind} input", substitute=kind, seed=cfg.seed,
+                precision=encoding_precision(ft_config, precision))
     norms = {}
     for name, feats in runs.items():
         tokens = project(captioner, feats, cfg.batch_size)
@@ -125,6 +126,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
 
     ft = inputs["finetune"]
     ft_config = json.loads(ft.file("config.json").read_text())
+    encoder_precision = encoding_precision(ft_config, precision)
     model, tok = load_vlm(*vlm_dirs(vlm, inputs), dtype=vlm.dtype, hidden_size=vlm.hidden_size,
                           attention=attention(precision, device()))
     # Folded into the base weights (W + s·B·A): the same function with one matmul per projection
@@ -139,7 +141,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         _, projector, _ = load_align(align_dir)
         encoder, frames = radar_encoder_and_frames(inputs, frame_ids)
         features = _load(encode_radar(inputs, frame_ids, scratch / "features-test.safetensors",
-                                      precision))
+                                      encoder_precision))
     elif ft_config["encoder"] == "radar_detections":    # the frozen detect head's statements
         from stages.detection.rule import RULE_FILE, load_rule
         from stages.detection.tokens import detection_tokens
@@ -162,7 +164,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         project_art = inputs["project"]
         frames = RadarFrames(project_art.path, frame_ids,
                              load_stats(project_art.file("stats.json")))
-        features = encode(encoder, frames, "decode: encoding radar", precision=precision)
+        features = encode(encoder, frames, "decode: encoding radar", precision=encoder_precision)
     else:
         from stages.training.data import CameraFrames
 
@@ -171,11 +173,22 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         encoder.eval()
         projector = Projector(encoder.dim, vlm.hidden_size, norm)
         frames = CameraFrames(camera_records(inputs["ingest"], frame_ids), ft_config["camera_size"])
-        features = encode(encoder, frames, "decode: encoding camera", precision=precision)
+        features = encode(encoder, frames, "decode: encoding camera", precision=encoder_precision)
     projector.load_state_dict(load_file(str(ft.file("projector.safetensors"))))
     captioner = RadarCaptioner(lm, projector, tok, ft_config["format"], features.shape[1])
     captioner.eval()
     return captioner.to(device()), tok, encoder.to(device()), frames, features
+
+
+def encoding_precision(ft_config: dict, precision: str) -> str:
+    """The precision the sensor input is encoded in, real and substituted alike: the frozen
+    Stage 1 encoder in `decode.precision`; the head's tokens in fp32, as `finetune` read them;
+    an encoder trained in Stage 2 in the precision it was trained in (decision 0238)."""
+    if ft_config["encoder"] == "radar":
+        return precision
+    if ft_config["encoder"] == "radar_detections":
+        return "float32"
+    return ft_config.get("encoder_precision", "float32")
 
 
 def _load(path: Path):

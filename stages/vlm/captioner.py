@@ -31,7 +31,10 @@ class RadarCaptioner(nn.Module):
         if self.encoder is not None:
             from stages.training.precision import autocast
 
-            with autocast(self.encoder_precision, features.device):
+            # `encoder_precision` alone decides, not an autocast the LM runs under: ResNet-18's
+            # BatchNorm on small maps can turn NaN in bf16 (decision 0201).
+            with torch.autocast(features.device.type, enabled=False), \
+                    autocast(self.encoder_precision, features.device):
                 features = self.encoder(features)
             features = features.float()
         # In fp32 under any autocast, as `decode` runs it: the head's statements carry ranges

@@ -244,7 +244,9 @@ def test_trainable_encoder_precision_autocasts_only_the_encoder(tiny_vlm, precis
     enc = Encoder()
     cap = RadarCaptioner(base.lm, Projector(512, 64), tok, "json", 4, enc, precision)
     tokens = cap.tokens(torch.randn(2, 4, 8))
-    assert seen == [inner] and tokens.dtype == torch.float32
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # the LM's autocast (decision 0238)
+        cap.tokens(torch.randn(2, 4, 8))
+    assert seen == [inner, inner] and tokens.dtype == torch.float32
     tokens.sum().backward()
     assert enc.lin.weight.grad is not None and torch.isfinite(enc.lin.weight.grad).all()
 
@@ -320,3 +322,15 @@ def test_lm_prior_trains_under_bf16(tmp_path):
     assert all(map(math.isfinite, (out["metrics"]["loss_first"], out["metrics"]["loss_final"])))
     model, _ = load_vlm(tmp_path / "lm" / "model", tmp_path / "lm" / "tokenizer")
     assert {p.dtype for p in model.parameters()} == {torch.float32}
+
+
+def test_decode_encodes_in_the_precision_the_encoder_was_trained_in():
+    """Decision 0238: decode's real and swap-test inputs are encoded alike, by the encoder kind."""
+    from stages.decode import encoding_precision
+
+    assert encoding_precision({"encoder": "radar"}, "bfloat16") == "bfloat16"
+    assert encoding_precision({"encoder": "radar_detections"}, "bfloat16") == "float32"
+    for enc in ("camera", "radar_scratch", "radar_tuned"):
+        assert encoding_precision({"encoder": enc, "encoder_precision": "bfloat16"},
+                                  "float32") == "bfloat16"
+        assert encoding_precision({"encoder": enc}, "bfloat16") == "float32"  # older artifacts

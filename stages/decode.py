@@ -68,16 +68,16 @@ def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
     from stages.vlm.sensors import device
 
     precision = resolve_precision(cfg.precision, device())
-    captioner, tok, encoder, frames, features = load_model(inputs, vlm, good, scratch, precision)
+    captioner, tok, encoder, frames, encoder_precision, features = load_model(
+        inputs, vlm, good, scratch, precision)
 
     out.mkdir(parents=True, exist_ok=True)
     runs = {"predictions.jsonl": features}
     if cfg.swap_test:  # the radar (or camera) input tensor replaced, then encoded as usual
-        ft_config = json.loads(inputs["finetune"].file("config.json").read_text())
         for kind in SUBSTITUTES:
             runs[f"predictions_{kind}.jsonl"] = encode(
                 encoder, frames, f"decode: {kind} input", substitute=kind, seed=cfg.seed,
-                precision=encoding_precision(ft_config, precision))
+                precision=encoder_precision)
     norms = {}
     for name, feats in runs.items():
         tokens = project(captioner, feats, cfg.batch_size)
@@ -105,11 +105,12 @@ def write_predictions(path: Path, frame_ids: list[str], texts: Mapping[str, str]
 
 def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
                scratch: Path, precision: str = "float32"):
-    """(captioner, tokenizer, encoder, input frames, encoder tokens) for the test frames.
+    """(captioner, tokenizer, encoder, input frames, the precision they are encoded in, encoder
+    tokens) for the test frames.
 
     The captioner is the fine-tuned one (adapter checked complete); the encoder is the one in
     front of its projector (the frozen Stage 1 radar encoder, or the trained camera ResNet),
-    kept so the swap test can run substituted inputs through it."""
+    kept so the swap test can run substituted inputs through it, in the same precision."""
     from safetensors.torch import load_file
 
     from stages.vlm.encoders import END_TO_END_RADAR
@@ -177,7 +178,7 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     projector.load_state_dict(load_file(str(ft.file("projector.safetensors"))))
     captioner = RadarCaptioner(lm, projector, tok, ft_config["format"], features.shape[1])
     captioner.eval()
-    return captioner.to(device()), tok, encoder.to(device()), frames, features
+    return captioner.to(device()), tok, encoder.to(device()), frames, encoder_precision, features
 
 
 def encoding_precision(ft_config: dict, precision: str) -> str:

@@ -212,7 +212,7 @@ def train_job(job: dict) -> dict:
     from stages.training import ddp, optim
     from stages.training.checkpoint import (load_checkpoint, optimizer_tensors, restore_optimizer,
                                            save_checkpoint, write_json_atomic)
-    from stages.training.data import epoch_batches
+    from stages.training.data import epoch_batches, grouped_loss_scale
     from stages.training.schedule import warmup_capped_cosine
     from stages.training.seed import seed_everything
     from stages.vlm.checkpoint import restore_trainable_state, save_weights, trainable_state
@@ -224,9 +224,9 @@ def train_job(job: dict) -> dict:
     captioner, tok = build_captioner(job, trainable=True)
     if ctx.world > 1 and captioner.encoder is not None:
         ddp.convert_batchnorm(captioner.encoder)
-    get, targets = sensor_inputs(job, cfg, "", tok)
-    weights = caption_weights(tok, job["captions"], cfg.class_weight)
-    get_val, val_targets = sensor_inputs(job, cfg, "val_", tok)
+    targets, weights = caption_targets(tok, job["captions"], cfg.class_weight)
+    val_targets, _ = caption_targets(tok, job.get("val_captions", []), 1.0)
+    get, get_val = sensor_inputs(job, cfg, ""), sensor_inputs(job, cfg, "val_")
     # Two learning rates: the LoRA matrices nudge a frozen LM, while the projector (and the
     # camera baseline's encoder) must carry the sensor's content into it (decision 0085).
     front = [p for m in (captioner.projector, captioner.encoder) if m is not None
@@ -259,7 +259,9 @@ def train_job(job: dict) -> dict:
     tokens_seen, t0 = 0, time.perf_counter()
     t_epoch = t0
     lengths = [len(t) for t in targets]
-    mean_length = sum(lengths) / max(1, n)
+    # What each caption weighs in a batch's (weighted) token mean: its tokens, or their weights
+    mass = lengths if weights is None else [sum(w) for w in weights]
+    mean_mass = sum(mass) / max(1, n)
     steps = range(start, total)
     for step in (track(steps, "finetune: Stage 2", total=len(steps)) if ctx.is_main else steps):
         epoch, i = divmod(step, per_epoch)
@@ -271,9 +273,8 @@ def train_job(job: dict) -> dict:
                              None if weights is None else [weights[j] for j in idx])
             if cfg.length_group:
                 # A grouped batch's token mean would weigh the tokens of short captions far more
-                # than long ones'; scaled by its share of tokens, every caption token weighs the
-                # same over an epoch, as in random batches.
-                loss = loss * (sum(lengths[j] for j in idx) / (mean_length * len(idx)))
+                # than long ones'
+                loss = loss * grouped_loss_scale(mass, idx, mean_mass)
         if not torch.isfinite(loss):
             raise FloatingPointError(
                 f"finetune: loss {loss.item()} at step {step}: a batch holds a non-finite input "
@@ -332,41 +333,41 @@ def train_job(job: dict) -> dict:
     return result
 
 
-def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str, tok):
-    """(get(indices) → a batch of sensor inputs, caption target ids) of the job's train
-    (`prefix` "") or val ("val_") frames; a split without frames gives no targets."""
+def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str):
+    """get(indices) → a batch of sensor inputs of the job's train (`prefix` "") or val ("val_")
+    frames; None for a split without frames."""
     import torch
 
-    from stages.vlm.prompts import target_ids
-
-    targets = [target_ids(tok, c) for c in job.get(f"{prefix}captions", [])]
-    if not targets:
-        return None, []
+    if not job.get(f"{prefix}captions"):
+        return None
     if cfg.encoder in ("radar", "radar_detections"):
         from safetensors.torch import load_file
 
         feats = load_file(job[f"{prefix}features"])["tokens"]
-        return (lambda idx: feats[idx]), targets
+        return lambda idx: feats[idx]
     if cfg.encoder in END_TO_END_RADAR:
         from stages.training.data import RadarFrames, load_stats
 
         radar = RadarFrames(Path(job["project_dir"]), job[f"{prefix}frame_ids"],
                             load_stats(Path(job["project_stats"])))
-        return (lambda idx: torch.stack([radar[i] for i in idx])), targets
+        return lambda idx: torch.stack([radar[i] for i in idx])
     from stages.training.data import CameraFrames
 
     cams = CameraFrames(job[f"{prefix}camera_frames"], cfg.camera_size)
-    return (lambda idx: torch.stack([cams[i] for i in idx])), targets
+    return lambda idx: torch.stack([cams[i] for i in idx])
 
 
-def caption_weights(tok, captions: list[str], class_weight: float) -> list[list[float]] | None:
-    """Per target id of each caption, `class_weight` on class words and 1 elsewhere; None at
-    weight 1 (the plain token mean). The val loss stays unweighted, comparable across weights."""
+def caption_targets(tok, captions: list[str], class_weight: float):
+    """(target ids of each caption, their loss weights): `class_weight` on class words and 1
+    elsewhere, or None at weight 1 (the plain token mean). The val loss stays unweighted, so it
+    is comparable across weights."""
+    from stages.vlm.prompts import class_targets, target_ids
+
     if class_weight == 1:
-        return None
-    from stages.vlm.prompts import class_word_mask
-
-    return [[class_weight if m else 1.0 for m in class_word_mask(tok, c)] for c in captions]
+        return [target_ids(tok, c) for c in captions], None
+    pairs = [class_targets(tok, c) for c in captions]
+    return ([ids for ids, _ in pairs],
+            [[class_weight if m else 1.0 for m in mask] for _, mask in pairs])
 
 
 def mean_caption_loss(captioner, get, targets, batch_size: int, autocast, dev) -> float:

@@ -242,6 +242,14 @@ def epoch_batches(lengths: Sequence[int], batch_size: int, seed: int, epoch: int
     return batches
 
 
+def grouped_loss_scale(mass: Sequence[float], idx: Sequence[int], mean_mass: float) -> float:
+    """The factor on a length-grouped batch's token mean (`epoch_batches` with group > 0) that
+    makes every caption token weigh the same over an epoch, as in random batches: the batch's
+    share of the token weight. mass[j]: caption j's token count, or the sum of its loss weights
+    when tokens are weighted (a class word's weight counts as that many tokens)."""
+    return sum(mass[j] for j in idx) / (mean_mass * len(idx))
+
+
 class CameraFrames(Dataset):
     """Front-camera images (left half of the stereo PNG) as float32 (3, H, W) in [-1, 1].
 

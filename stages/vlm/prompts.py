@@ -42,17 +42,17 @@ def target_ids(tokenizer, caption: str) -> list[int]:
     return tokenizer(caption, add_special_tokens=False)["input_ids"] + [tokenizer.eos_token_id]
 
 
-def class_word_mask(tokenizer, caption: str) -> list[bool]:
-    """For each of `target_ids(tokenizer, caption)`, whether it is (part of) a class word: a
-    surface form of `stages.captioning.vocab` ("sedan", "pedestrian group", "trucks"), found in
+def class_targets(tokenizer, caption: str) -> tuple[list[int], list[bool]]:
+    """`target_ids(tokenizer, caption)` and, for each id, whether it is (part of) a class word:
+    a surface form of `stages.captioning.vocab` ("sedan", "pedestrian group", "trucks"), found in
     the text and mapped to the ids by their character offsets, so any tokenizer and either
-    caption format is covered (the JSON key "class" is not a class word)."""
+    caption format is covered (the JSON key "class" is not a class word). One tokenizer pass."""
     from stages.captioning.vocab import CLASS_RE
 
     spans = [m.span() for m in CLASS_RE.finditer(caption.lower())]
-    offsets = tokenizer(caption, add_special_tokens=False,
-                        return_offsets_mapping=True)["offset_mapping"]
-    return [any(s < end and start < e for s, e in spans) for start, end in offsets] + [False]
+    enc = tokenizer(caption, add_special_tokens=False, return_offsets_mapping=True)
+    mask = [any(s < end and start < e for s, e in spans) for start, end in enc["offset_mapping"]]
+    return enc["input_ids"] + [tokenizer.eos_token_id], mask + [False]
 
 
 def build_inputs(model, prompt: list[int], radar, targets: list[list[int]] | None, pad_id: int,

@@ -107,3 +107,28 @@ def test_epoch_batches_cover_every_sample_and_group_by_length():
     assert grouped == epoch_batches(lengths, 16, seed=0, epoch=2, group=50)
     assert grouped != epoch_batches(lengths, 16, seed=0, epoch=3, group=50)
     assert grouped != epoch_batches(lengths, 16, seed=1, epoch=2, group=50)
+
+
+def test_grouped_loss_scale_weighs_every_token_alike_over_an_epoch():
+    """Scaled by `grouped_loss_scale`, the batches' weighted token means sum to the same epoch
+    loss however the captions are grouped, class weights included; the token count alone as the
+    caption's mass (the scaling before) is not partition-independent once tokens are weighted."""
+    from stages.training.data import epoch_batches, grouped_loss_scale
+
+    rng = np.random.default_rng(1)
+    lengths = rng.integers(8, 80, size=320).tolist()
+    # class words weigh 3; their share differs from caption to caption, and they are harder
+    weights = [np.where(rng.random(n) < rng.uniform(0, 0.6), 3.0, 1.0) for n in lengths]
+    losses = [rng.random(len(w)) * w for w in weights]
+    mass = [float(w.sum()) for w in weights]
+
+    def epoch_loss(batches, mass):
+        mean_mass = sum(mass) / len(mass)
+        return sum(grouped_loss_scale(mass, b, mean_mass)
+                   * sum(float(weights[j] @ losses[j]) for j in b)
+                   / sum(float(weights[j].sum()) for j in b) for b in batches)
+
+    plain, grouped = (epoch_batches(lengths, 16, seed=0, epoch=0, group=g) for g in (0, 10))
+    assert epoch_loss(plain, mass) == pytest.approx(epoch_loss(grouped, mass), rel=1e-9)
+    by_length = [epoch_loss(b, [float(n) for n in lengths]) for b in (plain, grouped)]
+    assert by_length[0] != pytest.approx(by_length[1], rel=1e-9)  # off by ~2e-5 here

@@ -131,11 +131,12 @@ def test_labels_cover_caption_tokens_only(tiny_vlm):
     ("There are 3 objects: two trucks to the left at 12 m, then a sedan ahead at 30 m.",
      ["trucks", "sedan"]),
 ])
-def test_class_word_mask_marks_the_class_words_only(tiny_vlm, caption, words):
-    from stages.vlm.prompts import class_word_mask, target_ids
+def test_class_targets_mark_the_class_words_only(tiny_vlm, caption, words):
+    from stages.vlm.prompts import class_targets, target_ids
 
     tok = _captioner(tiny_vlm[3])[1]
-    ids, mask = target_ids(tok, caption), class_word_mask(tok, caption)
+    ids, mask = class_targets(tok, caption)
+    assert ids == target_ids(tok, caption)                   # the ids training supervises
     assert len(mask) == len(ids) and not mask[-1]            # the end-of-turn id is no class
     runs, run = [], []
     for i, m in zip(ids, mask):

@@ -24,9 +24,10 @@ class LmPriorConfig(Section):
     kv_heads: int = Field(2, ge=1, le=256)
     batch_size: BatchSize = 32
     lr: LearningRate = 2e-3
-    # bf16 autocast (+ eager attention on a CPU) trains 1.7x as fast, but Stage 2 on that LM
-    # places objects worse on val (near share 0.58 vs 0.66, decision 0238)
-    precision: Precision = "float32"
+    # bf16 autocast (+ eager attention on a CPU) where the CPU has bf16: 1.7-2.1x as fast;
+    # over two LM seeds x three Stage-2 seeds, Stage 2 on it scores val F1 0.717 vs 0.709 at
+    # val loss +0.0025 (decision 0239)
+    precision: Precision = "auto"
     # VLM pretraining (decision 0200): the model's own vision tower + merger learn, jointly with
     # the LM, to caption rendered random scenes (none a dataset frame) in the captions format.
     # On: Stage 2's val caption loss 0.362 vs 0.384 text-only, val F1 0.577 vs 0.571 (decision

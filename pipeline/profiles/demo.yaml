@@ -155,7 +155,7 @@ lm_prior:
   kv_heads: 2
   batch_size: 32
   lr: 0.002
-  precision: float32      # auto: bf16, 1.7x as fast, but Stage 2 places objects worse on val (0238)
+  precision: auto         # bf16 + eager attention where the CPU has bf16: 1.7-2.1x as fast (0239)
   vision: true            # pretrain as a VLM, own vision tower on rendered scenes (0200, 0213)
   vision_tower: own       # own = its ViT from scratch; siglip = siglip_prior's tower, frozen (0218)
   corpus_size: 2000       # rendered random scenes with captions (none a dataset frame)

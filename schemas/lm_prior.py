@@ -25,8 +25,8 @@ class LmPriorConfig(Section):
     batch_size: BatchSize = 32
     lr: LearningRate = 2e-3
     # bf16 autocast (+ eager attention on a CPU) where the CPU has bf16: 1.7-2.1x as fast;
-    # over two LM seeds x three Stage-2 seeds, Stage 2 on it scores val F1 0.717 vs 0.709 at
-    # val loss +0.0025 (decision 0239)
+    # over three LM seeds x three Stage-2 seeds, Stage 2 on it scores val F1 +0.007 at equal
+    # val loss, near share -0.03 (decision 0239)
     precision: Precision = "auto"
     # VLM pretraining (decision 0200): the model's own vision tower + merger learn, jointly with
     # the LM, to caption rendered random scenes (none a dataset frame) in the captions format.

@@ -273,7 +273,7 @@ def train_job(job: dict) -> dict:
                              None if weights is None else [weights[j] for j in idx])
             if cfg.length_group:
                 # A grouped batch's token mean would weigh the tokens of short captions far more
-                # than long ones'
+                # than long ones'; its share of the epoch's token weight evens that out
                 loss = loss * grouped_loss_scale(mass, idx, mean_mass)
         if not torch.isfinite(loss):
             raise FloatingPointError(

@@ -152,7 +152,7 @@ def main() -> None:
         captioner = RadarCaptioner(lm, projector, tok, job["format"], val_tokens.shape[1]).eval()
         dcfg = DecodeConfig(**cfg.decode.model_dump())
         texts = decode.generate(captioner, tok, decode.project(captioner, val_tokens, 64), dcfg,
-                                "oracle val")
+                                "oracle val", dcfg.precision)
     gt = job["val_captions"]
     row = {"azimuth_code": args.azimuth, "layout": args.layout, "val_loss_best": result["metrics"].get("val_loss_best"),
            "oracle": scores(gt, texts, top_k), "examples": texts[:3], "gt_examples": gt[:3]}

@@ -13,7 +13,9 @@ class DecodeConfig(Section):
     batch_size: BatchSize = 128  # 1.5x the captions/s of 32, the same captions (decision 0234)
     swap_test: bool = True   # also decode with radar tokens replaced by zeros and by noise
     seed: Seed = 0  # of the swap test's noise
-    precision: Precision = "auto"  # bf16 + eager attention on a bf16 CPU: 1.18x the captions/s (0238)
+    # auto: the precision `finetune` trained the LM in, where the hardware has bf16 units (bf16 +
+    # eager attention on a bf16 CPU: 1.18x the captions/s, decision 0238; lm_precision)
+    precision: Precision = "auto"
     # The splits captioned (and in decode's key): both, so `-s score.split=val` reruns only
     # score; `pipeline sweep` captions only its test sequences (decision 0210).
     splits: list[Literal["val", "test"]] = Field(default_factory=lambda: ["val", "test"],

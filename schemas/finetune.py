@@ -33,10 +33,12 @@ class FinetuneConfig(Section):
     # attention = + v_proj, o_proj; all = + the MLP (decision 0227); None = the encoder's own
     # (ENCODER_DEFAULTS)
     lora_modules: Literal["qk", "attention", "all"] | None = None
-    # auto: bf16 autocast where the hardware has bf16 units, with eager attention on a CPU and
-    # the projector in fp32: the demo LM's epoch 1.5x as fast at val F1 -0.005 (decision 0238).
-    # A bf16/fp16 `vlm.dtype` autocasts regardless.
-    precision: Precision = "auto"
+    # The LM's: auto = bf16 autocast where the hardware has bf16 units, with eager attention on a
+    # CPU and the projector in fp32: the demo LM's epoch 1.5x as fast at val F1 -0.005 (decision
+    # 0238). None = the encoder's own (ENCODER_DEFAULTS): auto where bf16 was judged on val,
+    # float32 for the encoders trained end to end (decision 0240). A bf16/fp16 `vlm.dtype`
+    # autocasts regardless.
+    precision: Precision | None = None
     # The trainable encoder of the camera / radar_scratch baselines under bf16 autocast (the LM
     # stays at `precision`): a ResNet-18 forward+backward is ~4x faster in bf16 on AMX.
     encoder_precision: Precision = "float32"
@@ -66,11 +68,12 @@ class FinetuneConfig(Section):
     @model_validator(mode="before")
     @classmethod
     def _encoder_defaults(cls, data):
-        """An unset (None) `epochs` / `lora_modules` takes the encoder's own default, so the
-        validated config, and the recipe key, always holds the value trained with."""
+        """An unset (None) `epochs` / `lora_modules` / `class_weight` / `precision` takes the
+        encoder's own default, so the validated config, and the recipe key, always holds the
+        value trained with."""
         if isinstance(data, dict):
-            own = ENCODER_DEFAULTS.get(data.get("encoder") or cls.model_fields["encoder"].default,
-                                       PAPER_STAGE2)
+            encoder = data.get("encoder") or cls.model_fields["encoder"].default
+            own = {**PAPER_STAGE2, **ENCODER_DEFAULTS.get(encoder, {})}
             data = {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
         return data
 
@@ -84,9 +87,15 @@ class FinetuneConfig(Section):
 # on the frozen encoder's val caption loss, decision 0213). The head's statements are copied
 # into the caption only with LoRA on every projection (decision 0232), and their val figures
 # improve up to 12 epochs (decision 0233); its class words weigh 3 in the loss (decision 0237).
-PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0}
+# The LM trains in bf16 where that was judged on val (`radar_detections`, `radar`: decision
+# 0238); the encoders trained end to end keep it in fp32: `camera`'s val loss was higher in bf16
+# on every seed, `radar_scratch`'s and `radar_tuned`'s was not judged (decision 0240).
+PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0, "precision": "auto"}
 ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all",
-                                         "class_weight": 3.0}}
+                                         "class_weight": 3.0},
+                    "camera": {"precision": "float32"},
+                    "radar_scratch": {"precision": "float32"},
+                    "radar_tuned": {"precision": "float32"}}
 
 
 class FinetuneOutputs(Outputs):

@@ -64,10 +64,10 @@ def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
     if not good:
         raise ValueError(f"decode: none of the {len(frame_ids)} val/test frames has readable "
                          f"{sensor} data (project/teacher bad_frames)")
-    from stages.training.precision import resolve as resolve_precision
     from stages.vlm.sensors import device
 
-    precision = resolve_precision(cfg.precision, device())
+    trained_in = json.loads(inputs["finetune"].file("config.json").read_text()).get("precision")
+    precision = lm_precision(cfg.precision, trained_in, device())
     captioner, tok, encoder, frames, encoder_precision, features = load_model(
         inputs, vlm, good, scratch, precision)
 
@@ -83,7 +83,7 @@ def run(cfg: DecodeConfig, inputs: Inputs, out: Path, scratch: Path,
         tokens = project(captioner, feats, cfg.batch_size)
         if name == "predictions.jsonl":
             norms["token_norm_projector"] = float(tokens.float().norm(dim=-1).mean())
-        texts = dict(zip(good, generate(captioner, tok, tokens, cfg, name)))
+        texts = dict(zip(good, generate(captioner, tok, tokens, cfg, name, precision)))
         write_predictions(out / name, frame_ids, texts, {f: bad[f] for f in masked})
     emb = captioner.lm.get_input_embeddings().weight
     norms["token_norm_embedding"] = float(emb.detach().float().norm(dim=-1).mean())
@@ -181,6 +181,16 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
     return captioner.to(device()), tok, encoder.to(device()), frames, encoder_precision, features
 
 
+def lm_precision(precision: str, trained_in: str | None, device=None) -> str:
+    """The precision the LM decodes in: `auto` is the one `finetune` trained it in (recorded in
+    its config.json), where this machine has bf16 units; an explicit float32 / bfloat16 is kept.
+    An LM kept in fp32 for its encoder (decision 0240) was never judged decoding in bf16."""
+    from stages.training.precision import resolve
+
+    resolved = resolve(precision, device)
+    return "float32" if precision == "auto" and trained_in == "float32" else resolved
+
+
 def encoding_precision(ft_config: dict, precision: str) -> str:
     """The precision the sensor input is encoded in, real and substituted alike: the frozen
     Stage 1 encoder in `decode.precision`; the head's tokens in fp32, as `finetune` read them;
@@ -207,14 +217,16 @@ def project(captioner, features, batch_size: int):
                           for s in range(0, len(features), batch_size)])
 
 
-def generate(captioner, tok, tokens, cfg: DecodeConfig, label: str) -> list[str]:
-    """Greedy captions in batches of `cfg.batch_size` (left-padded, KV cache)."""
+def generate(captioner, tok, tokens, cfg: DecodeConfig, label: str,
+             precision: str = "float32") -> list[str]:
+    """Greedy captions in batches of `cfg.batch_size` (left-padded, KV cache), the LM in
+    `precision` (resolved: `lm_precision`)."""
     from stages.training.precision import autocast
 
     texts = []
     starts = range(0, len(tokens), cfg.batch_size)
     for s in track(starts, f"decode: {label}", total=math.ceil(len(tokens) / cfg.batch_size)):
-        with autocast(cfg.precision, tokens.device):
+        with autocast(precision, tokens.device):
             ids = captioner.generate(tokens[s:s + cfg.batch_size], cfg.max_new_tokens)
         texts += [tok.decode(row, skip_special_tokens=True).strip() for row in ids]
     return texts

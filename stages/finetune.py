@@ -312,7 +312,8 @@ def train_job(job: dict) -> dict:
         write_json_atomic(out / "config.json", {
             "encoder": cfg.encoder, "format": job["format"], "n_tokens": captioner_tokens(captioner), "hidden_size": job["vlm"]["hidden_size"],
             "lora_r": cfg.lora_r, "camera_size": list(cfg.camera_size),
-            "encoder_precision": job["encoder_precision"], "trainable_params": counts})
+            "precision": job["precision"], "encoder_precision": job["encoder_precision"],
+            "trainable_params": counts})
         k = max(1, len(losses) // 10)
         best = min(range(len(val_losses)), key=val_losses.__getitem__) if val_losses else -1
         val_metrics = ({"val_loss_first_epoch": val_losses[0], "val_loss_final": val_losses[-1],

@@ -178,7 +178,8 @@ finetune:
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0
   lora_modules: null      # null: the encoder's own (radar_detections: all; else qk) | qk: the paper's q_proj, k_proj; attention: + v, o; all: + the MLP (0227)
-  precision: auto         # bf16 autocast + eager attention where the CPU has bf16: 1.5x per epoch (0238)
+  precision: null         # null: the encoder's own: auto (bf16 + eager attention where the CPU has bf16: 1.5x per epoch, 0238)
+                          # for radar_detections, radar; float32 for camera, radar_scratch, radar_tuned (0240)
   encoder_precision: float32  # the camera / radar_scratch encoder: bf16 saves 39 % there, val loss +0.007 (0202)
   epochs: null            # null: the encoder's own: radar_detections 12 (0233), else 4 (chosen on the val caption loss, 0213)
   class_weight: null      # null: the encoder's own: radar_detections 3, else 1: the loss weight of class-word tokens (0237)
@@ -199,7 +200,7 @@ decode:
   batch_size: 128         # one greedy loop for 128 captions: 1.5x the captions/s of 32 (decision 0234)
   swap_test: true         # decode again with the radar input replaced by zeros and by noise
   seed: 0
-  precision: auto         # bf16 + eager attention where the CPU has bf16: 1.18x the captions/s (0238)
+  precision: auto         # the LM's precision in finetune, where the CPU has bf16: 1.18x the captions/s (0238, 0240)
   splits: [val, test]     # captioned; both, so -s score.split=val reruns only score
 
 score:

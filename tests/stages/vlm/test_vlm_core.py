@@ -335,3 +335,26 @@ def test_decode_encodes_in_the_precision_the_encoder_was_trained_in():
         assert encoding_precision({"encoder": enc, "encoder_precision": "bfloat16"},
                                   "float32") == "bfloat16"
         assert encoding_precision({"encoder": enc}, "bfloat16") == "float32"  # older artifacts
+
+
+def test_stage2_lm_precision_is_the_encoders_own_unless_set():
+    """Decision 0240: the LM trains in bf16 (`auto`) only for the encoders judged so on val; the
+    encoders trained end to end keep fp32; a set value wins; decode follows what was trained."""
+    from schemas.finetune import FinetuneConfig
+    from stages.decode import lm_precision
+    from stages.training.precision import resolve
+
+    assert FinetuneConfig().precision == "auto"  # radar_detections, the default
+    assert FinetuneConfig(encoder="radar").precision == "auto"
+    for enc in ("camera", "radar_scratch", "radar_tuned"):
+        assert FinetuneConfig(encoder=enc).precision == "float32"
+        assert FinetuneConfig(encoder=enc, precision="auto").precision == "auto"
+    assert FinetuneConfig(encoder="radar", precision="float32").precision == "float32"
+    # the validated config (the recipe key) holds the value trained with
+    assert FinetuneConfig(encoder="camera").model_dump()["precision"] == "float32"
+
+    assert lm_precision("auto", "float32", "cpu") == "float32"
+    assert lm_precision("auto", "bfloat16", "cpu") == resolve("auto", "cpu")
+    assert lm_precision("auto", None, "cpu") == resolve("auto", "cpu")  # older artifacts
+    assert lm_precision("bfloat16", "float32", "cpu") == "bfloat16"
+    assert lm_precision("float32", "bfloat16", "cpu") == "float32"

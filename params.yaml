@@ -174,6 +174,7 @@ finetune:
   detection_tokens: 16    # radar_detections: tokens, one per detection, nearest first
   head_tokens: written    # written: what detect_predict's rule writes (0236) | confident: the most object-like
                           # queries (0233) | both: the written, then the others
+  detection_digits: false # radar_detections: each token also spells its range and azimuth in decimal digits (0241)
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0

@@ -25,6 +25,9 @@ class FinetuneConfig(Section):
     # 0236); confident = the most object-like queries, scaled by it (decision 0233); both =
     # the written ones, then the most object-like others, scaled, with a flag telling them apart
     head_tokens: Literal["written", "confident", "both"] = "written"
+    # radar_detections: each token also spells its range and azimuth in the caption's decimal
+    # digits, one-hot per place, beside the tent codes (decision 0241)
+    detection_digits: bool = False
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)

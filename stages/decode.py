@@ -151,7 +151,8 @@ def load_model(inputs: Inputs, vlm: VlmConfig, frame_ids: list[str],
         saved_rule = load_rule(rule_file) if rule_file.is_file() else ()
         encoder, frames = detection_tokens(inputs["detect"], inputs["align"],
                                            inputs["project"].path, frame_ids,
-                                           ft_config["n_tokens"], *saved_rule)
+                                           ft_config["n_tokens"], *saved_rule,
+                                           digits=ft_config.get("detection_digits", False))
         projector = Projector(encoder.dim, vlm.hidden_size, norm)
         features = encode(encoder, frames, "decode: reading the detection head")
     elif ft_config["encoder"] in END_TO_END_RADAR:  # trained in Stage 2 (from scratch / tuned)

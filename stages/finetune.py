@@ -112,11 +112,11 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
             rule = written_rule(inputs, out, detect_predict, captions, fov, rest)
         job["features"] = str(encode_detections(inputs, job["frame_ids"], cfg.detection_tokens,
                                                 scratch / "detections.safetensors", rule, fov,
-                                                rest))
+                                                rest, cfg.detection_digits))
         if val:
             job["val_features"] = str(encode_detections(
                 inputs, job["val_frame_ids"], cfg.detection_tokens,
-                scratch / "detections_val.safetensors", rule, fov, rest))
+                scratch / "detections_val.safetensors", rule, fov, rest, cfg.detection_digits))
     elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -313,6 +313,7 @@ def train_job(job: dict) -> dict:
             "encoder": cfg.encoder, "format": job["format"], "n_tokens": captioner_tokens(captioner), "hidden_size": job["vlm"]["hidden_size"],
             "lora_r": cfg.lora_r, "camera_size": list(cfg.camera_size),
             "precision": job["precision"], "encoder_precision": job["encoder_precision"],
+            "detection_digits": cfg.detection_digits,
             "trainable_params": counts})
         k = max(1, len(losses) // 10)
         best = min(range(len(val_losses)), key=val_losses.__getitem__) if val_losses else -1

@@ -12,7 +12,10 @@ head's caption writes, unscaled, and zeros after them: then the tokens state the
 objects one per token, as decision 0232's oracle did. Decision 0232 measured that the demo's Stage 2 copies positions stated one object per
 token (val azimuth 2.5 deg with LoRA on every projection); this puts the head's positions (2 deg
 on val) in that form. Decision 0233 has the val figures of the variants (sine-cosine features
-instead of tent codes, no scaling: the same val loss).
+instead of tent codes, no scaling: the same val loss). With `digits` (`finetune.detection_digits`),
+each statement also spells its range and azimuth in the caption's own decimal digits, one-hot per
+place (decision 0241): the demo tokenizer writes "53" as "5", "3", and a tent code leaves the LM
+to interpolate each digit.
 
 `DetectionTokens` is the frozen encoder + head as one module from standardised radar frames to
 tokens, so that Stage 2 caches them like the Stage-1 tokens and the swap test substitutes the
@@ -38,10 +41,13 @@ from stages.detection.head import (CONFIG_FILE, HEAD_FILE, SCALES, build_head, l
 RANGE_STEP_M, AZIMUTH_STEP_DEG = 4.0, 4.0
 RANGE_NODES = int(SCALES["range_m"] // RANGE_STEP_M) + 1                        # 0 .. 80 m
 AZIMUTH_NODES = 2 * math.ceil(SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + 1     # -56 .. 56 deg
+# Decimal places of the digit codes: 0 .. 999, K-RADAR's ranges and azimuths included.
+DIGIT_PLACES = 3
+DIGIT_DIM = 1 + 10 * DIGIT_PLACES                                               # sign + places
 
 
 def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = None,
-               rest: bool = False) -> Tensor:
+               rest: bool = False, digits: bool = False) -> Tensor:
     """(B, n, D) tokens from the head's last-layer (logits (B, Q, K+1), boxes (B, Q, 8)), each
     [K+1 class probabilities, 8 box numbers, the range's and the azimuth's tent codes], ordered
     by predicted range (nearest first).
@@ -54,7 +60,8 @@ def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = N
     query the truck classifier relabels has its two classes' probabilities swapped. `rest`:
     the slots after the written queries hold the most object-like of the others, scaled by
     their object probability as without `written`, and a last feature flags the written ones
-    (1) from them (0)."""
+    (1) from them (0). `digits`: the range's and the azimuth's `digit_codes` follow the tent
+    codes."""
     prob = logits.float().softmax(-1)
     boxes = boxes.float()
     n = min(n, prob.shape[1])
@@ -73,6 +80,9 @@ def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = N
     rng = tent(b[..., 0] * (SCALES["range_m"] / RANGE_STEP_M), RANGE_NODES)
     az = tent(b[..., 1] * (SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + AZIMUTH_NODES // 2,
               AZIMUTH_NODES)
+    if digits:
+        az = torch.cat([az, digit_codes(b[..., 0] * SCALES["range_m"]),
+                        digit_codes(b[..., 1] * SCALES["azimuth_deg"])], -1)
     if written is None:
         return torch.cat([p, b, rng, az], -1) * (1 - p[..., -1:])
     flag = chosen.gather(1, top)[..., None].float()
@@ -89,8 +99,19 @@ def tent(position: Tensor, nodes: int) -> Tensor:
     return (1 - (pos - torch.arange(nodes, device=pos.device)).abs()).clamp(min=0)
 
 
-def token_dim(n_classes: int) -> int:
-    return n_classes + 1 + 8 + RANGE_NODES + AZIMUTH_NODES
+def digit_codes(value: Tensor) -> Tensor:
+    """(..., DIGIT_DIM) `value` as a caption writes it, rounded half away from zero: a minus flag,
+    then a one-hot decimal digit per place, hundreds first (leading zeros included, so a
+    one-digit number says so)."""
+    rounded = torch.sign(value) * torch.floor(value.abs() + 0.5)
+    magnitude = rounded.abs().clamp(max=10 ** DIGIT_PLACES - 1).long()
+    places = [torch.nn.functional.one_hot(magnitude // 10 ** p % 10, 10).to(value.dtype)
+              for p in reversed(range(DIGIT_PLACES))]
+    return torch.cat([(rounded < 0).to(value.dtype).unsqueeze(-1)] + places, -1)
+
+
+def token_dim(n_classes: int, digits: bool = False) -> int:
+    return n_classes + 1 + 8 + RANGE_NODES + AZIMUTH_NODES + 2 * DIGIT_DIM * digits
 
 
 class DetectionTokens(nn.Module):
@@ -103,7 +124,7 @@ class DetectionTokens(nn.Module):
     def __init__(self, encoder: nn.Module, head: nn.Module, features: str, local: str,
                  n_tokens: int, rule=None, trucks: dict | None = None,
                  axes: tuple | None = None, fov: tuple[float, float] | None = None,
-                 rest: bool = False) -> None:
+                 rest: bool = False, digits: bool = False) -> None:
         super().__init__()
         self.encoder, self.head = encoder, head
         self.features, self.local, self.n_tokens = features, local, n_tokens
@@ -111,18 +132,19 @@ class DetectionTokens(nn.Module):
             raise ValueError("DetectionTokens: a rule needs the captions' FOV (fov)")
         self.rule, self.trucks, self.axes, self.fov = rule, trucks, axes, fov
         self.rest = rest and rule is not None
+        self.digits = digits
         self.requires_grad_(False)
         self.eval()
 
     @property
     def dim(self) -> int:
-        return token_dim(self.head.n_classes) + self.rest
+        return token_dim(self.head.n_classes, self.digits) + self.rest
 
     def forward(self, x: Tensor) -> Tensor:
         logits, boxes = self.head(memory_levels(self.encoder, x, self.features,
                                                 self.local))["layers"][-1]
         written = None if self.rule is None else self.written(x, logits, boxes)
-        return statements(logits, boxes, self.n_tokens, written, self.rest)
+        return statements(logits, boxes, self.n_tokens, written, self.rest, self.digits)
 
     def written(self, x: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
         """(B, Q) the class id each query is written as under the rule, -1 for none."""
@@ -164,18 +186,19 @@ def load_head(detect, align, radar):
 
 def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
                      n_tokens: int, rule=None, fov: tuple[float, float] | None = None,
-                     rest: bool = False):
+                     rest: bool = False, digits: bool = False):
     """(DetectionTokens, the radar frames of `frame_ids` standardised as the head was trained);
     with a `rule`, the tokens state what it writes (`DetectionTokens`)."""
     radar = radar_set(Path(project_dir), frame_ids, radar_stats(align.path))
     encoder, head, cfg = load_head(detect, align, radar)
     trucks = json.loads(detect.file(CONFIG_FILE).read_text()).get("truck_classifier")
     return DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens, rule, trucks,
-                           radar_axes(radar), fov, rest), radar
+                           radar_axes(radar), fov, rest, digits), radar
 
 
 def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, rule=None,
-                      fov: tuple[float, float] | None = None, rest: bool = False) -> Path:
+                      fov: tuple[float, float] | None = None, rest: bool = False,
+                      digits: bool = False) -> Path:
     """The statement tokens (N, n_tokens, D) of `frame_ids` (`inputs`: the stage's artifacts,
     with `detect`, `align` and `project`), computed once into `cache` (fp32: the head was
     trained in it)."""
@@ -183,5 +206,5 @@ def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, 
 
     return cached_tokens(cache, lambda: detection_tokens(inputs["detect"], inputs["align"],
                                                          inputs["project"].path, frame_ids,
-                                                         n_tokens, rule, fov, rest),
+                                                         n_tokens, rule, fov, rest, digits),
                          "reading the detection head")

@@ -11,8 +11,8 @@ from artifacts.view import Artifact
 from schemas.captions import CaptionsConfig
 from schemas.detect import DetectConfig
 from stages.detection.head import CLASSES, Memory, predict, radar_set, radar_stats
-from stages.detection.tokens import (AZIMUTH_NODES, RANGE_NODES, detection_tokens, statements,
-                                    tent, token_dim)
+from stages.detection.tokens import (AZIMUTH_NODES, DIGIT_DIM, RANGE_NODES, detection_tokens,
+                                    digit_codes, statements, tent, token_dim)
 
 SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3,
              nproc=1)
@@ -55,6 +55,34 @@ def test_tent_codes_interpolate_and_clamp():
     # the code is linear in the position: its weighted node index gives the position back
     pos = torch.linspace(0, 4, 17)
     assert torch.allclose((tent(pos, 5) * torch.arange(5.0)).sum(-1), pos)
+
+
+def test_digit_codes_spell_the_number_the_caption_writes():
+    """Decision 0241: a minus flag, then one-hot hundreds, tens and units of the value rounded
+    half away from zero, as `render.half_up` writes it."""
+    from stages.captioning.render import half_up
+
+    values = [53.4, -7.5, 0.4, -0.4, 80.0, 9.5, -52.51, 2.5]
+    codes = digit_codes(torch.tensor(values))
+    assert codes.shape == (len(values), DIGIT_DIM) == (len(values), 31)
+    for value, code in zip(values, codes):
+        written = half_up(value)
+        places = code[1:].reshape(3, 10)
+        assert torch.all(places.sum(-1) == 1)                       # one digit per place
+        spelled = int("".join(str(int(d)) for d in places.argmax(-1)))
+        assert (-spelled if code[0] else spelled) == written, value
+    # the tokens carry them after the tent codes, scaled like the rest of the statement
+    logits = torch.zeros(1, 2, K + 1)
+    boxes = torch.zeros(1, 2, 8)
+    boxes[0, :, 0] = torch.tensor([0.5, 0.25])            # 40 m, 20 m
+    boxes[0, :, 1] = torch.tensor([-13 / 53, 31 / 53])    # -13 deg, 31 deg
+    tok = statements(logits, boxes, 2, digits=True)
+    assert tok.shape == (1, 2, token_dim(K, digits=True)) == (1, 2, token_dim(K) + 2 * DIGIT_DIM)
+    scale = 1 - logits.softmax(-1)[0, 0, -1]
+    first = tok[0, 0, token_dim(K):] / scale                 # nearest first: the 20 m one
+    assert torch.allclose(first, torch.cat([digit_codes(torch.tensor(20.0)),
+                                            digit_codes(torch.tensor(31.0))]))
+    assert torch.equal(statements(logits, boxes, 2)[..., :token_dim(K)], tok[..., :token_dim(K)])
 
 
 def _trained_head(arts, root):
@@ -113,9 +141,11 @@ def captions_for(ingest: Artifact, root) -> Artifact:
                                                              "n_frames": len(rows)}})
 
 
-def test_finetune_and_decode_read_the_head(detect_small, tmp_path):
+@pytest.mark.parametrize("digits", [False, True])
+def test_finetune_and_decode_read_the_head(detect_small, tmp_path, digits):
     """encoder: radar_detections end to end: a fresh projector over the head's statements,
-    trained in finetune; decode reads the head itself (and swaps its radar input)."""
+    trained in finetune; decode reads the head itself (and swaps its radar input), with the
+    statements' digit codes when finetune had them (its projector's width says so)."""
     from schemas.decode import DecodeConfig
     from schemas.finetune import FinetuneConfig
     from schemas.lm_prior import LmPriorConfig
@@ -132,10 +162,11 @@ def test_finetune_and_decode_read_the_head(detect_small, tmp_path):
             "lm_prior": Artifact("lm_prior", "l" * 64, tmp_path / "lm", {"outputs": lm_out}),
             "detect": _trained_head(detect_small, tmp_path)}
     cfg = FinetuneConfig(encoder="radar_detections", detection_tokens=5, epochs=1,
-                         batch_size=8, lora_r=4, lora_modules="all")
+                         batch_size=8, lora_r=4, lora_modules="all", detection_digits=digits)
     out = finetune.run(cfg, arts, tmp_path / "ft", tmp_path / "ft-scratch", vlm=vlm)
     assert out["encoder"] == "radar_detections" and out["n_tokens"] == 5
-    assert out["trainable_params"]["projector"] == (token_dim(K) * 64 + 64) + (64 * 64 + 64) + 128
+    width = token_dim(K, digits)
+    assert out["trainable_params"]["projector"] == (width * 64 + 64) + (64 * 64 + 64) + 128
     arts["finetune"] = Artifact("finetune", "f" * 64, tmp_path / "ft", {"outputs": out})
     dec = decode.run(DecodeConfig(max_new_tokens=8, batch_size=8), arts, tmp_path / "dec",
                      tmp_path / "dec-scratch", vlm=vlm)

@@ -28,6 +28,11 @@ class FinetuneConfig(Section):
     # radar_detections: each token also spells its range and azimuth in the caption's decimal
     # digits, one-hot per place, beside the tent codes (decision 0241)
     detection_digits: bool = False
+    # radar_detections: the share of train frames, drawn anew each epoch, whose tokens state
+    # the frame's GT objects instead of the head's detections (as Faster R-CNN adds the GT
+    # boxes to its proposals): a clean signal to copy from; val and test read the head's only
+    # (decision 0242)
+    gt_statements: float = Field(0.0, ge=0, le=1)
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)
@@ -79,6 +84,15 @@ class FinetuneConfig(Section):
             own = {**PAPER_STAGE2, **ENCODER_DEFAULTS.get(encoder, {})}
             data = {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
         return data
+
+    @model_validator(mode="after")
+    def _gt_statements_need_the_head(self):
+        if self.gt_statements and self.encoder != "radar_detections":
+            raise ValueError(f"finetune.gt_statements={self.gt_statements} states GT objects as "
+                             f"the head's tokens, but finetune.encoder={self.encoder!r} does not "
+                             f"read the head: set finetune.encoder=radar_detections or "
+                             f"finetune.gt_statements=0")
+        return self
 
     @property
     def reads_head(self) -> bool:

@@ -117,6 +117,9 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
             job["val_features"] = str(encode_detections(
                 inputs, job["val_frame_ids"], cfg.detection_tokens,
                 scratch / "detections_val.safetensors", rule, fov, rest, cfg.detection_digits))
+        if cfg.gt_statements:
+            job["gt_features"] = str(encode_gt_statements(inputs, job["frame_ids"], fov, cfg,
+                                                          rest, scratch))
     elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -125,6 +128,24 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
         job["val_camera_frames"] = camera_records(inputs["ingest"], job["val_frame_ids"])
     scratch.mkdir(parents=True, exist_ok=True)
     return job
+
+
+def encode_gt_statements(inputs: Inputs, frame_ids: list[str], fov: tuple[float, float],
+                         cfg: FinetuneConfig, rest: bool, scratch: Path) -> Path:
+    """The train frames' GT objects as head statements (`gt_statements`), saved like the head's
+    tokens (`tokens`: (N, detection_tokens, D))."""
+    from safetensors.torch import save_file
+
+    from stages.common.frames import read_frames
+    from stages.detection.tokens import gt_statements
+
+    by_id = {r["frame_id"]: r for r in read_frames(inputs["ingest"])}
+    tokens = gt_statements([by_id[f] for f in frame_ids], fov, cfg.detection_tokens, rest,
+                           cfg.detection_digits)
+    path = scratch / "gt_statements.safetensors"
+    scratch.mkdir(parents=True, exist_ok=True)
+    save_file({"tokens": tokens.contiguous()}, str(path))
+    return path
 
 
 def written_rule(inputs: Inputs, out: Path, detect_predict: DetectPredictConfig,
@@ -227,6 +248,7 @@ def train_job(job: dict) -> dict:
     targets, weights = caption_targets(tok, job["captions"], cfg.class_weight)
     val_targets, _ = caption_targets(tok, job.get("val_captions", []), 1.0)
     get, get_val = sensor_inputs(job, cfg, ""), sensor_inputs(job, cfg, "val_")
+    gt_tokens, use_gt = gt_statement_draws(job, cfg, len(targets))
     # Two learning rates: the LoRA matrices nudge a frozen LM, while the projector (and the
     # camera baseline's encoder) must carry the sensor's content into it (decision 0085).
     front = [p for m in (captioner.projector, captioner.encoder) if m is not None
@@ -269,7 +291,10 @@ def train_job(job: dict) -> dict:
             batches = epoch_batches(lengths, cfg.batch_size, cfg.seed, epoch, cfg.length_group)
         idx = batches[i][ctx.rank::ctx.world]
         with autocast:
-            loss = captioner(get(idx).to(dev), [targets[j] for j in idx],
+            x = get(idx)
+            if use_gt is not None:
+                x = torch.where(use_gt[epoch, idx][:, None, None], gt_tokens[idx], x)
+            loss = captioner(x.to(dev), [targets[j] for j in idx],
                              None if weights is None else [weights[j] for j in idx])
             if cfg.length_group:
                 # A grouped batch's token mean would weigh the tokens of short captions far more
@@ -357,6 +382,20 @@ def sensor_inputs(job: dict, cfg: FinetuneConfig, prefix: str):
 
     cams = CameraFrames(job[f"{prefix}camera_frames"], cfg.camera_size)
     return lambda idx: torch.stack([cams[i] for i in idx])
+
+
+def gt_statement_draws(job: dict, cfg: FinetuneConfig, n: int):
+    """(the train frames' GT statement tokens, (epochs, n) bool: which frame reads them in which
+    epoch), drawn from `cfg.seed` alone so a resumed run draws the same; (None, None) without
+    `gt_statements`."""
+    import torch
+
+    if not cfg.gt_statements or not job.get("gt_features"):
+        return None, None
+    from safetensors.torch import load_file
+
+    draws = torch.rand(cfg.epochs, n, generator=torch.Generator().manual_seed(cfg.seed + 7919))
+    return load_file(job["gt_features"])["tokens"], draws < cfg.gt_statements
 
 
 def caption_targets(tok, captions: list[str], class_weight: float):

@@ -99,6 +99,33 @@ def tent(position: Tensor, nodes: int) -> Tensor:
     return (1 - (pos - torch.arange(nodes, device=pos.device)).abs()).clamp(min=0)
 
 
+def gt_statements(frames: list[dict], fov: tuple[float, float], n: int, rest: bool = False,
+                  digits: bool = False) -> Tensor:
+    """(N, n, D) each frame's GT objects in the FOV (`fov`: max range m, max |azimuth| deg; the
+    frames as ingest writes them) stated as `statements` states the head's written detections:
+    nearest first, one-hot classes, the exact boxes. The tokens a perfect head would hand Stage
+    2; `finetune.gt_statements` trains on some of them (decision 0242)."""
+    from stages.common.frames import fov_objects
+    from stages.detection.head import CLASSES, encode_target
+
+    objects = [sorted((o for o in fov_objects(f, *fov) if o["class"] in CLASSES),
+                      key=lambda o: o["range_m"])[:n] for f in frames]
+    width = max([1] + [len(o) for o in objects])
+    logits = torch.full((len(frames), width, len(CLASSES) + 1), -30.0)
+    logits[..., -1] = 30.0                                   # empty slots: no object
+    boxes = torch.zeros(len(frames), width, 8)
+    written = torch.full((len(frames), width), -1, dtype=torch.long)
+    for f, frame in enumerate(objects):
+        for q, o in enumerate(frame):
+            target = encode_target(o)
+            cls = int(target[0])
+            logits[f, q, cls], logits[f, q, -1] = 30.0, -30.0
+            boxes[f, q] = torch.tensor(target[1:])
+            written[f, q] = cls
+    tokens = statements(logits, boxes, n, written, rest, digits)
+    return torch.nn.functional.pad(tokens, (0, 0, 0, n - tokens.shape[1]))
+
+
 def digit_codes(value: Tensor) -> Tensor:
     """(..., DIGIT_DIM) `value` as a caption writes it, rounded half away from zero: a minus flag,
     then a one-hot decimal digit per place, hundreds first (leading zeros included, so a

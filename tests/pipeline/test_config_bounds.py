@@ -39,6 +39,7 @@ LEGIT: dict[str, set[int]] = {
     "lm_prior.text_fraction": {0},        # 0: image-caption batches only
     "finetune.lora_dropout": {0},         # 0: no dropout
     "finetune.length_group": {0},         # 0: plain shuffle
+    "finetune.gt_statements": {0},        # 0: the head's tokens only
     "score.bootstrap": {0},               # 0: no confidence intervals
     "score.qualitative_per_weather": {0},  # 0: no qualitative figure rows
     "ingest.dz_m": {0, -1},               # radar height above LiDAR in m: DPFT uses 0; below is < 0

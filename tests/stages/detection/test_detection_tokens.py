@@ -12,7 +12,7 @@ from schemas.captions import CaptionsConfig
 from schemas.detect import DetectConfig
 from stages.detection.head import CLASSES, Memory, predict, radar_set, radar_stats
 from stages.detection.tokens import (AZIMUTH_NODES, DIGIT_DIM, RANGE_NODES, detection_tokens,
-                                    digit_codes, statements, tent, token_dim)
+                                    digit_codes, gt_statements, statements, tent, token_dim)
 
 SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3,
              nproc=1)
@@ -85,6 +85,32 @@ def test_digit_codes_spell_the_number_the_caption_writes():
     assert torch.equal(statements(logits, boxes, 2)[..., :token_dim(K)], tok[..., :token_dim(K)])
 
 
+def test_gt_statements_state_the_fov_objects_as_the_head_states_its_own():
+    """Decision 0242: nearest first, one-hot classes, the exact box, zeros after; objects outside
+    the FOV left out; the same layout (and width) as the head's written statements."""
+    from schemas.finetune import FinetuneConfig
+    from stages.detection.head import encode_target
+
+    def obj(cls, x, y):
+        import math
+        return {"class": cls, "x": x, "y": y, "l": 4.5, "w": 1.8, "heading_deg": 10.0,
+                "range_m": math.hypot(x, y), "azimuth_deg": math.degrees(math.atan2(y, x))}
+
+    far, near, outside = obj("Sedan", 40.0, 5.0), obj("Bus or Truck", 12.0, -3.0), obj("Sedan", 5.0, 30.0)
+    frames = [{"objects": [far, outside, near]}, {"objects": []}]
+    tok = gt_statements(frames, (80.0, 53.0), 4, digits=True)
+    assert tok.shape == (2, 4, token_dim(K, digits=True))
+    assert torch.all(tok[1] == 0) and torch.all(tok[0, 2:] == 0)        # empty slots are zero
+    for q, o in enumerate((near, far)):                                  # nearest first
+        target = encode_target(o)
+        assert int(tok[0, q, :K].argmax()) == int(target[0])
+        assert tok[0, q, :K + 1].sum() == pytest.approx(1.0) and tok[0, q, K] < 1e-6
+        assert torch.allclose(tok[0, q, K + 1:K + 9], torch.tensor(target[1:]), atol=1e-6)
+        assert torch.equal(tok[0, q, -2 * DIGIT_DIM:-DIGIT_DIM], digit_codes(torch.tensor(o["range_m"])))
+    with pytest.raises(ValueError, match="finetune.gt_statements=0.5.*finetune.encoder='radar'"):
+        FinetuneConfig(encoder="radar", gt_statements=0.5)
+
+
 def _trained_head(arts, root):
     from stages import detect
 
@@ -141,8 +167,8 @@ def captions_for(ingest: Artifact, root) -> Artifact:
                                                              "n_frames": len(rows)}})
 
 
-@pytest.mark.parametrize("digits", [False, True])
-def test_finetune_and_decode_read_the_head(detect_small, tmp_path, digits):
+@pytest.mark.parametrize("digits, gt_share", [(False, 0.0), (True, 0.5)])
+def test_finetune_and_decode_read_the_head(detect_small, tmp_path, digits, gt_share):
     """encoder: radar_detections end to end: a fresh projector over the head's statements,
     trained in finetune; decode reads the head itself (and swaps its radar input), with the
     statements' digit codes when finetune had them (its projector's width says so)."""
@@ -162,10 +188,19 @@ def test_finetune_and_decode_read_the_head(detect_small, tmp_path, digits):
             "lm_prior": Artifact("lm_prior", "l" * 64, tmp_path / "lm", {"outputs": lm_out}),
             "detect": _trained_head(detect_small, tmp_path)}
     cfg = FinetuneConfig(encoder="radar_detections", detection_tokens=5, epochs=1,
-                         batch_size=8, lora_r=4, lora_modules="all", detection_digits=digits)
+                         batch_size=8, lora_r=4, lora_modules="all", detection_digits=digits,
+                         gt_statements=gt_share)
     out = finetune.run(cfg, arts, tmp_path / "ft", tmp_path / "ft-scratch", vlm=vlm)
     assert out["encoder"] == "radar_detections" and out["n_tokens"] == 5
     width = token_dim(K, digits)
+    # the GT statements were built for the train frames, and drawn from the seed alone
+    assert (tmp_path / "ft-scratch" / "gt_statements.safetensors").is_file() == (gt_share > 0)
+    if gt_share:
+        job = {"gt_features": str(tmp_path / "ft-scratch" / "gt_statements.safetensors")}
+        tokens, draws = finetune.gt_statement_draws(job, cfg, 400)
+        again = finetune.gt_statement_draws(job, cfg, 400)[1]
+        assert tokens.shape[1:] == (5, width) and torch.equal(draws, again)
+        assert 0.4 < draws.float().mean() < 0.6
     assert out["trainable_params"]["projector"] == (width * 64 + 64) + (64 * 64 + 64) + 128
     arts["finetune"] = Artifact("finetune", "f" * 64, tmp_path / "ft", {"outputs": out})
     dec = decode.run(DecodeConfig(max_new_tokens=8, batch_size=8), arts, tmp_path / "dec",

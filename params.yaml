@@ -174,8 +174,8 @@ finetune:
   detection_tokens: 16    # radar_detections: tokens, one per detection, nearest first
   head_tokens: written    # written: what detect_predict's rule writes (0236) | confident: the most object-like
                           # queries (0233) | both: the written, then the others
-  detection_digits: false # radar_detections: each token also spells its range and azimuth in decimal digits (0241)
-  gt_statements: 0.0      # radar_detections: share of train frames (per epoch) whose tokens state their GT objects (0242)
+  detection_digits: null  # null: the encoder's own (radar_detections: true, else false): the tokens also spell range and azimuth in digits (0241, 0242)
+  gt_statements: null     # null: the encoder's own (radar_detections: 0.5, else 0): share of train frames (per epoch) reading their GT objects as tokens (0242)
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0

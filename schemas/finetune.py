@@ -26,13 +26,14 @@ class FinetuneConfig(Section):
     # the written ones, then the most object-like others, scaled, with a flag telling them apart
     head_tokens: Literal["written", "confident", "both"] = "written"
     # radar_detections: each token also spells its range and azimuth in the caption's decimal
-    # digits, one-hot per place, beside the tent codes (decision 0241)
-    detection_digits: bool = False
+    # digits, one-hot per place, beside the tent codes (decision 0241). None = the encoder's own
+    # (ENCODER_DEFAULTS)
+    detection_digits: bool | None = None
     # radar_detections: the share of train frames, drawn anew each epoch, whose tokens state
     # the frame's GT objects instead of the head's detections (as Faster R-CNN adds the GT
     # boxes to its proposals): a clean signal to copy from; val and test read the head's only
-    # (decision 0242)
-    gt_statements: float = Field(0.0, ge=0, le=1)
+    # (decision 0242). None = the encoder's own (ENCODER_DEFAULTS)
+    gt_statements: float | None = Field(None, ge=0, le=1)
     lora_r: int = Field(16, ge=1, le=4096)
     # None = 2 * lora_r (the paper gives the rank only)
     lora_alpha: int | None = Field(None, ge=1, le=65_536)
@@ -76,9 +77,8 @@ class FinetuneConfig(Section):
     @model_validator(mode="before")
     @classmethod
     def _encoder_defaults(cls, data):
-        """An unset (None) `epochs` / `lora_modules` / `class_weight` / `precision` takes the
-        encoder's own default, so the validated config, and the recipe key, always holds the
-        value trained with."""
+        """An unset (None) field of PAPER_STAGE2 takes the encoder's own default, so the
+        validated config, and the recipe key, always holds the value trained with."""
         if isinstance(data, dict):
             encoder = data.get("encoder") or cls.model_fields["encoder"].default
             own = {**PAPER_STAGE2, **ENCODER_DEFAULTS.get(encoder, {})}
@@ -103,13 +103,17 @@ class FinetuneConfig(Section):
 # Stage 2's recipe per encoder where it is not set. The paper's: LoRA on q/k, 4 epochs (chosen
 # on the frozen encoder's val caption loss, decision 0213). The head's statements are copied
 # into the caption only with LoRA on every projection (decision 0232), and their val figures
-# improve up to 12 epochs (decision 0233); its class words weigh 3 in the loss (decision 0237).
+# improve up to 12 epochs (decision 0233); its class words weigh 3 in the loss (decision 0237);
+# half its train frames, drawn per epoch, read their GT objects stated as the head states its
+# detections, with the numbers spelled in digits (decision 0242).
 # The LM trains in bf16 where that was judged on val (`radar_detections`, `radar`: decision
 # 0238); the encoders trained end to end keep it in fp32: `camera`'s val loss was higher in bf16
 # on every seed, `radar_scratch`'s and `radar_tuned`'s was not judged (decision 0240).
-PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0, "precision": "auto"}
+PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0, "precision": "auto",
+                "detection_digits": False, "gt_statements": 0.0}
 ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all",
-                                         "class_weight": 3.0},
+                                         "class_weight": 3.0, "detection_digits": True,
+                                         "gt_statements": 0.5},
                     "camera": {"precision": "float32"},
                     "radar_scratch": {"precision": "float32"},
                     "radar_tuned": {"precision": "float32"}}

@@ -119,7 +119,7 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
                 scratch / "detections_val.safetensors", rule, fov, rest, cfg.detection_digits))
         if cfg.gt_statements:
             job["gt_features"] = str(encode_gt_statements(inputs, job["frame_ids"], fov, cfg,
-                                                          rest, scratch))
+                                                          rest, job["features"]))
     elif cfg.encoder in END_TO_END_RADAR:
         job["project_dir"] = str(inputs["project"].path)
         job["project_stats"] = str(inputs["project"].file("stats.json"))
@@ -131,19 +131,20 @@ def prepare_job(cfg: FinetuneConfig, inputs: Inputs, out: Path, scratch: Path,
 
 
 def encode_gt_statements(inputs: Inputs, frame_ids: list[str], fov: tuple[float, float],
-                         cfg: FinetuneConfig, rest: bool, scratch: Path) -> Path:
+                         cfg: FinetuneConfig, rest: bool, head_tokens: str) -> Path:
     """The train frames' GT objects as head statements (`gt_statements`), saved like the head's
-    tokens (`tokens`: (N, detection_tokens, D))."""
+    tokens (`head_tokens`, their file) and as many per frame: fewer than `detection_tokens` when
+    the head has fewer queries."""
     from safetensors.torch import save_file
 
     from stages.common.frames import read_frames
     from stages.detection.tokens import gt_statements
 
     by_id = {r["frame_id"]: r for r in read_frames(inputs["ingest"])}
-    tokens = gt_statements([by_id[f] for f in frame_ids], fov, cfg.detection_tokens, rest,
+    n_tokens = projector_tokens({"features": head_tokens})
+    tokens = gt_statements([by_id[f] for f in frame_ids], fov, n_tokens, rest,
                            cfg.detection_digits)
-    path = scratch / "gt_statements.safetensors"
-    scratch.mkdir(parents=True, exist_ok=True)
+    path = Path(head_tokens).with_name("gt_statements.safetensors")
     save_file({"tokens": tokens.contiguous()}, str(path))
     return path
 

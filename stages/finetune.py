@@ -395,6 +395,8 @@ def gt_statement_draws(job: dict, cfg: FinetuneConfig, n: int):
         return None, None
     from safetensors.torch import load_file
 
+    # An own generator, offset from the seed that shuffles the batches, so the draws neither
+    # move nor follow the batch order
     draws = torch.rand(cfg.epochs, n, generator=torch.Generator().manual_seed(cfg.seed + 7919))
     return load_file(job["gt_features"])["tokens"], draws < cfg.gt_statements
 

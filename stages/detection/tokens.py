@@ -77,19 +77,19 @@ def statements(logits: Tensor, boxes: Tensor, n: int, written: Tensor | None = N
     top = top.gather(1, order.gather(1, top).argsort(dim=1))               # nearest first
     p = prob.gather(1, top.unsqueeze(-1).expand(-1, -1, prob.shape[-1]))
     b = boxes.gather(1, top.unsqueeze(-1).expand(-1, -1, boxes.shape[-1]))
-    rng = tent(b[..., 0] * (SCALES["range_m"] / RANGE_STEP_M), RANGE_NODES)
-    az = tent(b[..., 1] * (SCALES["azimuth_deg"] / AZIMUTH_STEP_DEG) + AZIMUTH_NODES // 2,
-              AZIMUTH_NODES)
+    range_m, azimuth_deg = b[..., 0] * SCALES["range_m"], b[..., 1] * SCALES["azimuth_deg"]
+    parts = [p, b, tent(range_m / RANGE_STEP_M, RANGE_NODES),
+             tent(azimuth_deg / AZIMUTH_STEP_DEG + AZIMUTH_NODES // 2, AZIMUTH_NODES)]
     if digits:
-        az = torch.cat([az, digit_codes(b[..., 0] * SCALES["range_m"]),
-                        digit_codes(b[..., 1] * SCALES["azimuth_deg"])], -1)
+        parts += [digit_codes(range_m), digit_codes(azimuth_deg)]
+    stated = torch.cat(parts, -1)
     if written is None:
-        return torch.cat([p, b, rng, az], -1) * (1 - p[..., -1:])
+        return stated * (1 - p[..., -1:])
     flag = chosen.gather(1, top)[..., None].float()
     if not rest:
-        return torch.cat([p, b, rng, az], -1) * flag
+        return stated * flag
     scale = torch.where(flag > 0, flag, 1 - p[..., -1:])
-    return torch.cat([torch.cat([p, b, rng, az], -1) * scale, flag], -1)
+    return torch.cat([stated * scale, flag], -1)
 
 
 def tent(position: Tensor, nodes: int) -> Tensor:

@@ -2,20 +2,13 @@
 (decision 0232)."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
-
-ROOT = Path(__file__).resolve().parents[1]
+from bench_module import load_bench
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("oracle_tokens", ROOT / "bench/oracle_tokens.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("oracle_tokens")
 
 
 def _caption(*objects):

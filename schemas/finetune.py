@@ -104,8 +104,8 @@ class FinetuneConfig(Section):
 # on the frozen encoder's val caption loss, decision 0213). The head's statements are copied
 # into the caption only with LoRA on every projection (decision 0232), and their val figures
 # improve up to 12 epochs (decision 0233); its class words weigh 3 in the loss (decision 0237);
-# half its train frames, drawn per epoch, read their GT objects stated as the head states its
-# detections, with the numbers spelled in digits (decision 0242).
+# three quarters of its train frames, drawn per epoch, read their GT objects stated as the head
+# states its detections, with the numbers spelled in digits (decisions 0242, 0244).
 # The LM trains in bf16 where that was judged on val (`radar_detections`, `radar`: decision
 # 0238); the encoders trained end to end keep it in fp32: `camera`'s val loss was higher in bf16
 # on every seed, `radar_scratch`'s and `radar_tuned`'s was not judged (decision 0240).
@@ -113,7 +113,7 @@ PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0, "precisi
                 "detection_digits": False, "gt_statements": 0.0}
 ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all",
                                          "class_weight": 3.0, "detection_digits": True,
-                                         "gt_statements": 0.5},
+                                         "gt_statements": 0.75},
                     "camera": {"precision": "float32"},
                     "radar_scratch": {"precision": "float32"},
                     "radar_tuned": {"precision": "float32"}}

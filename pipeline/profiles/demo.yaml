@@ -175,7 +175,7 @@ finetune:
   head_tokens: written    # written: what detect_predict's rule writes (0236) | confident: the most object-like
                           # queries (0233) | both: the written, then the others
   detection_digits: null  # null: the encoder's own (radar_detections: true, else false): the tokens also spell range and azimuth in digits (0241, 0242)
-  gt_statements: null     # null: the encoder's own (radar_detections: 0.5, else 0): share of train frames (per epoch) reading their GT objects as tokens (0242)
+  gt_statements: null     # null: the encoder's own (radar_detections: 0.75, else 0): share of train frames (per epoch) reading their GT objects as tokens (0242, 0244)
   lora_r: 16
   lora_alpha: null        # null: 2 * lora_r
   lora_dropout: 0.0

@@ -5,12 +5,8 @@ from bench_module import load_bench
 from stages.captioning.parse import ParsedObject as O
 
 
-def _bench():
-    return load_bench("range_error")
-
-
 def test_near_truck_fates_count_what_lies_within_the_gate():
-    fates = _bench().near_truck_fates
+    fates = load_bench("range_error").near_truck_fates
     gt = [[O("truck", 10.0, 0.0), O("truck", 60.0, 0.0), O("sedan", 12.0, 5.0)],
           [O("truck", 8.0, -2.0)],
           [O("truck", 20.0, 3.0)]]

@@ -59,11 +59,11 @@ def main() -> None:
     g = [parse(gt[f][fmt], fmt).objects for f in ids]
     p = [parse(texts[f], fmt).objects for f in ids]
     pairs = matched_pairs(g, p)
-    dr, da = pairs["range_err"], pairs["azimuth_err"]
+    dr = pairs["range_err"]
     seq = np.array([str(gt[ids[i]]["seq"]) for i in pairs["frame"]])
     weather = {str(gt[f]["seq"]): gt[f]["weather"] for f in ids}
     ok = np.isfinite(dr)
-    near = ok & (dr <= NEAR_RANGE_M) & (da <= NEAR_AZIMUTH_DEG)
+    near = ok & pairs["near"]
     total = dr[ok].sum()
     print(f"{args.model}, {args.split}: {len(ids)} frames, {ok.sum()} pairs with a range, "
           f"range MAE {dr[ok].mean():.2f} m")

@@ -94,14 +94,25 @@ def _match(g, p, g_count: np.ndarray, p_count: np.ndarray):
 def matched_pairs(gt: Sequence[Sequence[ParsedObject]],
                   pred: Sequence[Sequence[ParsedObject]]) -> dict[str, np.ndarray]:
     """The pairs `frame_stats` scores, one entry each: `frame` (index), `range_err` and
-    `azimuth_err` (absolute; NaN where a side lacks the number)."""
+    `azimuth_err` (absolute; NaN where a side lacks the number) and `near` (the same object,
+    by the gate `frame_stats` uses)."""
     n = len(gt)
     if len(pred) != n:
         raise ValueError(f"{len(pred)} prediction frames for {n} GT frames")
     g, p = _arrays(gt), _arrays(pred)
     pi, gi = _match(g, p, _counts(g[0], g[1], n), _counts(p[0], p[1], n))
-    return {"frame": p[0][pi], "range_err": np.abs(p[2][pi] - g[2][gi]),
-            "azimuth_err": np.abs(p[3][pi] - g[3][gi])}
+    dr, da, _, near = _pair_errors(g, p, pi, gi)
+    return {"frame": p[0][pi], "range_err": dr, "azimuth_err": da, "near": near}
+
+
+def _pair_errors(g, p, pi, gi):
+    """|Δrange|, |Δazimuth|, same-sector and near for the matched pairs (pi, gi); one rule for
+    `frame_stats` and `matched_pairs`, so a breakdown counts near pairs as the score does."""
+    dr, da = np.abs(p[2][pi] - g[2][gi]), np.abs(p[3][pi] - g[3][gi])
+    same_sector = (p[4][pi] >= 0) & (g[4][gi] >= 0) & (p[4][pi] == g[4][gi])
+    # NaN (a missing range or azimuth) compares False: such a pair is never near
+    near = (dr <= NEAR_RANGE_M) & np.where(np.isfinite(da), da <= NEAR_AZIMUTH_DEG, same_sector)
+    return dr, da, same_sector, near
 
 
 def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[ParsedObject]],
@@ -124,14 +135,12 @@ def frame_stats(gt: Sequence[Sequence[ParsedObject]], pred: Sequence[Sequence[Pa
     out[:, _C["halluc"]] = np.bincount(pf[halluc], minlength=n)
 
     # class-gated: pairs within each (frame, class) group present on both sides
-    pi, gi = _match((gf, gc, gr, ga, gs), (pf, pc, pr, pa, ps), g_count, p_count)
+    g, p = (gf, gc, gr, ga, gs), (pf, pc, pr, pa, ps)
+    pi, gi = _match(g, p, g_count, p_count)
     frame = pf[pi]
-    dr, da = np.abs(pr[pi] - gr[gi]), np.abs(pa[pi] - ga[gi])
+    dr, da, same_sector, near = _pair_errors(g, p, pi, gi)
     has_r, has_a = np.isfinite(dr), np.isfinite(da)
     has_s = (ps[pi] >= 0) & (gs[gi] >= 0)
-    same_sector = has_s & (ps[pi] == gs[gi])
-    # NaN (a missing range or azimuth) compares False: such a pair is never near
-    near = (dr <= NEAR_RANGE_M) & np.where(has_a, da <= NEAR_AZIMUTH_DEG, same_sector)
     for col, weights in (("range_abs", np.where(has_r, dr, 0.0)), ("range_n", has_r),
                          ("az_abs", np.where(has_a, da, 0.0)), ("az_n", has_a),
                          ("bearing_ok", same_sector), ("bearing_n", has_s),

@@ -46,16 +46,21 @@ def test_hand_computed_frames():
 def test_matched_pairs_are_the_pairs_the_metric_scores():
     """`matched_pairs` (what bench/detect.py breaks down) lists the pairs `frame_stats` sums."""
     gt = [[J("sedan", 10, 0), J("sedan", 20, 10), J("pedestrian", 5, -20)], [],
-          [J("sedan", 30, 0)]]
+          [J("sedan", 30, 0)],
+          [P("truck", 20, None, 3), P("truck", 40, None, 1)]]       # prose: sectors only
     pred = [[J("sedan", 12, 2), J("truck", 30, 0), J("sedan", 19, 6), J("sedan", 40, 0)],
-            [J("sedan", 5, 0)], [J("sedan", 31, -3)]]
+            [J("sedan", 5, 0)], [J("sedan", 36, -3)],
+            [P("truck", 21, None, 3), P("truck", 39, None, 2)]]
     pairs = metrics.matched_pairs(gt, pred)
     assert sorted(zip(pairs["frame"].tolist(), pairs["range_err"].tolist(),
-                      pairs["azimuth_err"].tolist())) == [(0, 1.0, 4.0), (0, 2.0, 2.0),
-                                                           (2, 1.0, 3.0)]
+                      np.nan_to_num(pairs["azimuth_err"], nan=-1).tolist(),
+                      pairs["near"].tolist())) == [
+        (0, 1.0, 4.0, True), (0, 2.0, 2.0, True), (2, 6.0, 3.0, False),   # 6 m: another object
+        (3, 1.0, -1.0, False), (3, 1.0, -1.0, True)]   # no azimuth: near needs the same sector
     m = metrics.summarise(metrics.frame_stats(gt, pred))
     assert m["range_mae"] == pytest.approx(pairs["range_err"].mean())
-    assert m["azimuth_mae"] == pytest.approx(pairs["azimuth_err"].mean())
+    assert m["azimuth_mae"] == pytest.approx(np.nanmean(pairs["azimuth_err"]))
+    assert m["near_share"] == pytest.approx(pairs["near"].mean())
     with pytest.raises(ValueError, match="prediction frames"):
         metrics.matched_pairs(gt, pred[:2])
 

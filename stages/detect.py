@@ -33,9 +33,9 @@ from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
                                    build_head, check_objects, encode_target, load_encoder,
-                                   one_thread, power_stats, radar_axes, radar_frame_ids,
-                                   radar_set, radar_stats, target_objects, trainable,
-                                   trains_dense, visible_targets)
+                                   one_thread, power_db_per_unit, power_stats, radar_axes,
+                                   radar_frame_ids, radar_set, radar_stats, target_objects,
+                                   trainable, trains_dense, visible_targets)
 from typing import Annotated, TypedDict
 from stages.common.inputs import Reads
 
@@ -135,13 +135,16 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
     return total / max(1, len(memory))
 
 
-def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
+def truck_classifier(targets: dict, z: dict, stats, axes: tuple,
+                     db_per_unit: float) -> dict | None:
     """The Sedan-vs-Bus-or-Truck classifier (`stages.detection.extent`) fitted on the train
     targets' sedans and trucks in their frames' row z-scores `z` (split -> (N, h, w)), with its
-    val AUC, the train row statistics (`stats`) that `detect_predict` standardises by and the
-    train sedans' and trucks' median sizes (a relabelled detection's box); None when train has
-    too few of either."""
+    val AUC, the train row statistics (`stats`) that `detect_predict` standardises by, the dB of
+    one unit of the power map (`power_db_per_unit`) and the train sedans' and trucks' median
+    sizes (a relabelled detection's box); None when train has too few of either."""
     from stages.detection import extent
+
+    rows_db = extent.db_rows(stats, db_per_unit)
 
     sets = {}
     for s in ("train", "val"):
@@ -154,7 +157,7 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
                     az.append(float(box[j, 1]) * SCALES["azimuth_deg"])
                     labels.append(CLASSES[c] == "Bus or Truck")
                     dims.append((CLASSES[c], *(float(v) * SCALES["size_m"] for v in box[j, 4:6])))
-        sets[s] = (extent.features_at(z[s], axes, frames, rng, az), labels)
+        sets[s] = (extent.features_at(z[s], axes, frames, rng, az, rows_db), labels)
         if s == "train":           # a relabelled box takes the train objects' size
             sizes = extent.class_sizes(*zip(*dims)) if dims else {}
     model = extent.fit(*sets["train"])
@@ -162,7 +165,7 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple) -> dict | None:
         return None
     val_auc = extent.auc(model, *sets["val"])
     return {**model, "val_auc": None if math.isnan(val_auc) else round(val_auc, 4),
-            "row_stats": stats.tolist(), "sizes": sizes}
+            "row_stats": stats.tolist(), "db_per_unit": db_per_unit, "sizes": sizes}
 
 
 # ----------------------------------------------------------------------------- training
@@ -238,8 +241,9 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
                       f"z = {cfg.target_min_z} (not trained on)", file=sys.stderr)
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,
             "resumed_from": [], "targets_below_min_z": hidden,
-            "truck_classifier": truck_classifier(targets, z, stats, axes) if ctx.is_main
-            else None}
+            "truck_classifier": truck_classifier(targets, z, stats, axes,
+                                                 power_db_per_unit(job["stats"]))
+            if ctx.is_main else None}
     step, saved = resume(job, model, opt, meta, ("history", "best", "done"), "detect", total,
                          ctx.is_main)
     best_state = {k[5:]: v for k, v in saved.items() if k.startswith("best.")}

@@ -225,6 +225,16 @@ def power_stats(stats: dict):
             torch.where(std > 1e-12, std, torch.ones_like(std)))   # as RadarFrames divides
 
 
+def power_db_per_unit(stats: dict) -> float:
+    """The dB of one unit of `frame_power`'s map: 1 for the per-Doppler channels' total (dB
+    itself); for any other input, the standard deviation its channel 0 (`power_db`) was
+    standardised by."""
+    if power_stats(stats) is not None:
+        return 1.0
+    std = float(stats["std"][0])
+    return std if std > 1e-12 else 1.0      # as RadarFrames divides
+
+
 def radar_set(project_dir: Path, frame_ids: list[str], stats: dict):
     from stages.training.data import RadarFrames
 

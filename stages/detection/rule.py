@@ -114,7 +114,11 @@ def truck_logits(model: dict, dets: list[list[dict]], power, axes: tuple) -> lis
     from stages.nn.detr_head import row_z
 
     z = row_z(power, torch.tensor(model["row_stats"], dtype=torch.float32))
-    return extent.vehicle_logits(model, dets, z, axes)
+    if "db_per_unit" not in model:
+        raise ValueError("detect's truck_classifier (config.json) has no db_per_unit: it was "
+                         "fitted by an older `detect`; rerun `pipeline run --until detect`")
+    rows_db = extent.db_rows(model["row_stats"], model["db_per_unit"])
+    return extent.vehicle_logits(model, dets, z, axes, rows_db)
 
 
 def choose(cfg, val_frames: list[dict], raw: list[list[dict]], truck_logits: list,

@@ -1,5 +1,5 @@
-"""The Sedan-vs-Bus-or-Truck classifier on the return's size and strength (decision 0228): its
-window follows the geometry, it learns a long bright return from a short faint one, and
+"""The Sedan-vs-Bus-or-Truck classifier on the return's size and strength (decisions 0228, 0245):
+its windows follow the geometry, it learns a long bright return from a short faint one, and
 relabelling touches the two vehicle classes only."""
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 from stages.detection import extent
 
 DEMO_AXES = (np.arange(64) * 1.85 + 0.9, np.linspace(53, -53, 27))        # 1.85 m, 4.08°
+DB = np.full(64, 2.0)                              # each row: one z is 2 dB
 
 
 def _frames(n: int, seed: int = 0):
@@ -29,25 +30,56 @@ def _frames(n: int, seed: int = 0):
 
 def _features(z, objects):
     return extent.features_at(z, DEMO_AXES, range(len(objects)), [r for r, _, _ in objects],
-                              [a for _, a, _ in objects], chunk=7)   # chunks: any size
+                              [a for _, a, _ in objects], DB, chunk=7)   # chunks: any size
 
 
 def test_the_window_is_set_in_metres_and_degrees():
     assert extent.window_bins(DEMO_AXES) == (6, 2)
     full = (np.arange(256) * 0.46, np.linspace(53, -53, 107))             # K-RADAR's bins
     assert extent.window_bins(full) == (24, 8)
+    # the lane window: ±3 m across the line of sight, so wide near and one bin far away
+    lanes = extent.lane_bins(DEMO_AXES)
+    assert lanes[1] == round(np.degrees(np.arctan2(3, DEMO_AXES[0][1])) / (106 / 26))  # 2.75 m
+    assert lanes[1] == 12 and lanes[-1] == 1 and (np.diff(lanes) <= 0).all()
+    assert extent.lane_bins(full)[0] == 53                   # under 1 m: half the bins at most
 
 
 def test_features_count_the_bins_of_a_long_return():
     z = np.zeros((1, 64, 27), np.float32)
     z[0, 10:16, 5] = 4.0                           # 6 bins above 3, around bin (12, 5)
     f = extent.features_at(z, DEMO_AXES, [0],
-                           [DEMO_AXES[0][12]], [DEMO_AXES[1][5]])[0]
-    assert f.shape == (extent.N_FEATURES,) == (9,)
+                           [DEMO_AXES[0][12]], [DEMO_AXES[1][5]], DB)[0]
+    assert f.shape == (extent.N_FEATURES,) == (19,)
     assert f[0] == pytest.approx(4.0)                              # strongest of 3 x 3
     assert f[1:4] == pytest.approx([np.log1p(6)] * 3)             # above 1, 2 and 3
-    assert f[4] == pytest.approx(DEMO_AXES[0][12] / 80)
-    assert f[5] == pytest.approx(4.0 * f[4])
+    # the return: 6 bins at 8 dB, the window's other 13 x 5 - 6 at 0 dB (one unit each)
+    assert f[4] == pytest.approx(10 * np.log10(6 * 10 ** 0.8 + 13 * 5 - 6), rel=1e-6)
+    assert f[5] == pytest.approx(8.0)                              # strongest bin, dB
+    assert f[6:9] == pytest.approx([np.log1p(6)] * 3)             # the lane window holds them
+    assert f[9] == pytest.approx(DEMO_AXES[0][12] / 80)
+    assert f[10] == pytest.approx(4.0 * f[9])
+    assert f[15] == pytest.approx(8.0 * f[9])
+
+
+def test_the_lane_window_is_wide_near_and_narrow_far():
+    """A return 5 bins (20°) either side of the line of sight: inside the lane window at 5.5 m
+    (±3 m is ±28°), outside the fixed ±8° one; at 60 m only the lane's one bin sees it."""
+    z = np.zeros((2, 64, 27), np.float32)
+    near, far = 2, 32                                             # 4.6 m and 60.1 m
+    z[0, near, [8, 18]] = 4.0
+    z[1, far, [8, 18]] = 4.0
+    f = extent.features_at(z, DEMO_AXES, [0, 1], DEMO_AXES[0][[near, far]], [0.0, 0.0], DB)
+    assert f[:, 1].tolist() == [0.0, 0.0]                         # ±2 bins: neither
+    assert f[0, 6] == pytest.approx(np.log1p(2)) and f[1, 6] == 0.0
+
+
+def test_a_model_of_other_features_is_refused():
+    z, objects = _frames(40)
+    model = extent.fit(_features(z, objects), [t for *_, t in objects])
+    old = {**model, "weights": model["weights"][:9], "mean": model["mean"][:9],
+           "std": model["std"][:9]}
+    with pytest.raises(ValueError, match="older `detect`"):
+        extent.logits(old, _features(z, objects))
 
 
 def test_fit_separates_trucks_from_sedans_on_unseen_frames():
@@ -76,7 +108,7 @@ def test_relabel_redecides_the_two_vehicle_classes_only():
     dets = [[{"class": "Sedan", "range_m": r0, "azimuth_deg": a0, "score": 0.9},
              {"class": "Pedestrian", "range_m": r0, "azimuth_deg": a0, "score": 0.5}],
             [{"class": "Bus or Truck", "range_m": r1, "azimuth_deg": a1, "score": 0.8}]]
-    lg = extent.vehicle_logits(model, dets, z[:2], DEMO_AXES)
+    lg = extent.vehicle_logits(model, dets, z[:2], DEMO_AXES, DB)
     assert lg[0][1] is None and lg[0][0] > 0 > lg[1][0]
     assert extent.relabel(dets, lg, None) is dets                 # None: the head's classes
     out = extent.relabel(dets, lg, 0.0)
@@ -104,7 +136,7 @@ def test_features_do_not_depend_on_the_chunk():
     frames = [i for i in range(20) for _ in range(2)]
     rng = [objects[i][0] for i in frames]
     az = [objects[i][1] - 4.0 * (k % 2) for k, i in enumerate(frames)]
-    whole = extent.features_at(z, DEMO_AXES, frames, rng, az)
+    whole = extent.features_at(z, DEMO_AXES, frames, rng, az, DB)
     assert whole.shape == (40, extent.N_FEATURES)
-    assert np.array_equal(whole, extent.features_at(z, DEMO_AXES, frames, rng, az, chunk=3))
-    assert extent.features_at(z, DEMO_AXES, [], [], []).shape == (0, extent.N_FEATURES)
+    assert np.array_equal(whole, extent.features_at(z, DEMO_AXES, frames, rng, az, DB, chunk=3))
+    assert extent.features_at(z, DEMO_AXES, [], [], [], DB).shape == (0, extent.N_FEATURES)

@@ -34,11 +34,14 @@ class Variant:
 # whatever the base profile; values equal to the demo defaults leave the recipe keys unchanged.
 _AVG = ("align.pool=avg", "teacher.grid=[4,4]")
 _LN = "align.output_norm=layernorm"
+# The head is an axis too: a column whose head no table column shows states it off, else each
+# trains one for nothing (three heads, ≈ 5 of the demo table's 38 minutes).
+_NO_HEAD = "detect.enabled=false"
 PAPER_VARIANTS: tuple[Variant, ...] = (
     Variant("camera", ("finetune.encoder=camera", "project.channels=5", "captions.format=json",
-                       *_AVG, _LN), "Camera, unfrozen ResNet-18 (baseline; no Stage 1)"),
+                       *_AVG, _LN, _NO_HEAD), "Camera, unfrozen ResNet-18 (baseline; no Stage 1)"),
     Variant("5ch-prose", ("finetune.encoder=radar", "project.channels=5",
-                          "captions.format=prose", *_AVG, _LN), "5ch +align, prose"),
+                          "captions.format=prose", *_AVG, _LN, _NO_HEAD), "5ch +align, prose"),
     Variant("66ch-prose", ("finetune.encoder=radar", "project.channels=66",
                            "captions.format=prose", *_AVG, _LN, "detect.enabled=true"),
             "66ch +align, prose (+ the 66ch-head column)"),
@@ -47,13 +50,13 @@ PAPER_VARIANTS: tuple[Variant, ...] = (
             "5ch JSON, avg pool (+ the 5ch-head column)"),
     Variant("5ch-json-xattn", ("finetune.encoder=radar", "project.channels=5",
                                "captions.format=json", "align.pool=xattn", "teacher.grid=[8,4]",
-                               _LN), "5ch JSON, x-attn (32 queries)"),
+                               _LN, _NO_HEAD), "5ch JSON, x-attn (32 queries)"),
     # The two ablations the paper's claims C6 and C7 rest on (pipeline/claims.py).
     Variant("5ch-json-nonorm", ("finetune.encoder=radar", "project.channels=5",
-                                "captions.format=json", *_AVG, "align.output_norm=none"),
+                                "captions.format=json", *_AVG, "align.output_norm=none", _NO_HEAD),
             "5ch JSON, avg pool, no projector output LayerNorm"),
     Variant("5ch-json-noalign", ("finetune.encoder=radar_scratch", "project.channels=5",
-                                 "captions.format=json", *_AVG, _LN),
+                                 "captions.format=json", *_AVG, _LN, _NO_HEAD),
             "5ch JSON, avg pool, radar encoder trained from scratch in Stage 2 (no Stage 1)"),
     # Beyond the paper: the demo default, Stage 2 on the head's set predictions (decision 0233).
     Variant("5ch-json-detections", ("finetune.encoder=radar_detections", "project.channels=5",

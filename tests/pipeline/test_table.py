@@ -140,10 +140,18 @@ def test_paper_variants_validate_against_the_real_config(tmp_path):
     assert (xattn.config.align.pool, tuple(xattn.config.teacher.grid)) == ("xattn", (8, 4))
     assert TableRequest(sets=["a.b=1"], store=Store("/tmp/s")).run_command(
         PAPER_VARIANTS[4]).endswith("-s align.pool=xattn -s 'teacher.grid=[8,4]' -s "
-                                    "align.output_norm=layernorm --store /tmp/s")
+                                    "align.output_norm=layernorm -s detect.enabled=false "
+                                    "--store /tmp/s")
     nonorm, noalign = (load_config(None, list(v.overrides), model=table.config_model).config
                        for v in PAPER_VARIANTS[5:7])
     assert nonorm.align.output_norm == "none" and noalign.finetune.encoder == "radar_scratch"
+    # a head is trained only where a column shows it or Stage 2 reads it
+    from pipeline.claims import HEAD_COLUMNS
+
+    shown = {source for _, source, _ in HEAD_COLUMNS} | {"5ch-json-detections"}
+    assert {v.name for v in PAPER_VARIANTS
+            if load_config(None, list(v.overrides), model=table.config_model).config
+            .detect.enabled} == shown
 
 
 def test_missing_then_run_shares_upstream(req, tmp_path):

@@ -25,6 +25,9 @@ class DetectPredictConfig(Section):
     # Drop a detection within this BEV distance (m) of a higher-scoring one of its class,
     # before the captions, boxes and AP (duplicates; decision 0194); null: keep them all
     nms_m: float | None = Field(3.0, gt=0, le=100)
+    # Then drop a detection whose rotated BEV box overlaps a higher-scoring one's at this IoU or
+    # more, of any class (a truck written twice, centres > nms_m apart); null: off
+    nms_iou: float | None = Field(None, gt=0, le=1)
     batch_size: BatchSize = 64                       # frames per forward pass
 
 

@@ -143,6 +143,7 @@ detect_predict:           # the trained head on the val and test frames (a test 
   truck_by_extent: true   # re-decide Sedan vs Bus or Truck by the return's size and strength (0228)
   min_box_score: 0.01
   nms_m: 3.0              # drop same-class detections this close (m) to a higher-scoring one; null: off (0194)
+  nms_iou: null           # then drop a detection whose BEV box overlaps a higher-scoring one's at this IoU, any class
   batch_size: 64
 
 lm_prior:

@@ -3,7 +3,8 @@ and its choice on val (`detect_predict`'s settings; decisions 0194, 0223, 0225, 
 
 In order: `detect`'s truck classifier re-decides each Sedan or Bus or Truck detection at a logit
 threshold (`stages.detection.extent`), a detection within `nms_m` of a higher-scoring one of its
-class is dropped, and the rest are written when their score reaches the confidence threshold
+class is dropped, then (with `nms_iou`) one whose BEV box overlaps a higher-scoring one's at that
+IoU, of any class, and the rest are written when their score reaches the confidence threshold
 (or their class's own). The thresholds are the ones with the best val figure (`threshold_by`).
 `detect_predict` applies the rule to the val and test frames; Stage 2's head tokens state the
 detections it writes (`finetune.head_tokens: written`, stages/detection/tokens.py), chosen by
@@ -28,23 +29,52 @@ CRITERION = {"near_f1": "near_f1", "caption_f1": "f1"}
 class Rule:
     """The chosen rule: confidence `threshold` (and `class_thresholds` by K-RADAR class name),
     the truck classifier's logit threshold (None: the head's classes) with the class sizes a
-    relabelled vehicle takes, and the suppression radius (None: off)."""
+    relabelled vehicle takes, the suppression radius and the box-overlap IoU (None: off)."""
     threshold: float
     class_thresholds: dict
     truck_logit: float | None
     nms_m: float | None
     sizes: dict | None = None
+    nms_iou: float | None = None
 
     def detections(self, raw: list[list[dict]], truck_logits: list) -> list[list[dict]]:
         """Every query of each frame, relabelled by the truck classifier and suppressed."""
         dets = extent.relabel(raw, truck_logits, self.truck_logit, self.sizes)
-        return [suppress(d, self.nms_m) for d in dets] if self.nms_m else dets
+        if self.nms_m:
+            dets = [suppress(d, self.nms_m) for d in dets]
+        if self.nms_iou:
+            dets = [suppress_overlaps(d, self.nms_iou) for d in dets]
+        return dets
 
     def written(self, dets: list[dict]) -> list[dict]:
         return written(dets, self.threshold, self.class_thresholds)
 
     def to_json(self) -> dict:
         return asdict(self)
+
+
+def suppress_overlaps(dets: list[dict], min_iou: float) -> list[dict]:
+    """`dets` without those whose rotated BEV box overlaps a higher-scoring kept one's at
+    `min_iou` or more, whatever the classes: two objects cannot stand on the same ground, and a
+    10 m truck written twice has centres further apart than `nms_m` (greedy, in descending
+    score; ties keep the earlier one)."""
+    import numpy as np
+
+    from stages.detection.metrics import bev_iou
+
+    order = sorted(dets, key=lambda d: -d["score"])
+    if len(order) < 2:
+        return order
+    boxes = [(d["x"], d["y"], d["l"], d["w"], d["heading_deg"]) for d in order]
+    xy = np.array([b[:2] for b in boxes], np.float64)
+    reach = 0.5 * np.hypot([b[2] for b in boxes], [b[3] for b in boxes])
+    # only boxes whose circumscribed circles meet can overlap: the exact IoU for those alone
+    close = np.linalg.norm(xy[:, None] - xy[None], axis=-1) < reach[:, None] + reach[None]
+    kept: list[int] = []
+    for i, box in enumerate(boxes):
+        if all(bev_iou(box, boxes[j]) < min_iou for j in kept if close[i, j]):
+            kept.append(i)
+    return [order[i] for i in kept]
 
 
 def save_rule(path, rule: Rule, fov: tuple[float, float], val_caption: dict,
@@ -135,7 +165,8 @@ def choose(cfg, val_frames: list[dict], raw: list[list[dict]], truck_logits: lis
                                                    captions)
 
     def dets_at(truck_logit):
-        return Rule(0.0, {}, truck_logit, cfg.nms_m, sizes).detections(raw, truck_logits)
+        return Rule(0.0, {}, truck_logit, cfg.nms_m, sizes,
+                    cfg.nms_iou).detections(raw, truck_logits)
 
     threshold, val_caption = threshold_on(dets_at(None))
     truck_logit = None
@@ -149,7 +180,7 @@ def choose(cfg, val_frames: list[dict], raw: list[list[dict]], truck_logits: lis
         own, val_caption = choose_class_thresholds(val_frames, dets_at(truck_logit), captions,
                                                    threshold, cfg.class_threshold_min_objects,
                                                    cfg.threshold_by)
-    return Rule(threshold, own, truck_logit, cfg.nms_m, sizes), val_caption
+    return Rule(threshold, own, truck_logit, cfg.nms_m, sizes, cfg.nms_iou), val_caption
 
 
 def usable_frames(inputs, splits: tuple[str, ...]) -> tuple[dict, dict, dict]:

@@ -134,16 +134,23 @@ class CodeHasher:
         self._dirty = True
         return digest, imports
 
-    def module_hashes(self, module: str) -> dict[str, str]:
+    def module_hashes(self, module: str, exclude: tuple[str, ...] = ()) -> dict[str, str]:
         """{module name: normalised hash} over `module` and its transitive project imports,
-        including the parent packages' `__init__` modules (they run on import)."""
-        return {name: digest for name, (_path, digest) in self._walk(module).items()}
+        including the parent packages' `__init__` modules (they run on import). `exclude`:
+        packages or modules left out, with what only they reach (a route of the stage that
+        this config does not take; pipeline/registry.py `unread_code`)."""
+        return {name: digest for name, (_path, digest) in self._walk(module, exclude).items()}
 
-    def module_files(self, module: str) -> dict[str, Path]:
+    def module_files(self, module: str, exclude: tuple[str, ...] = ()) -> dict[str, Path]:
         """{module name: source file} of the same module set (e.g. DVC `deps:`)."""
-        return {name: path for name, (path, _digest) in self._walk(module).items()}
+        return {name: path for name, (path, _digest) in self._walk(module, exclude).items()}
 
-    def _walk(self, module: str) -> dict[str, tuple[Path, str]]:
+    def _walk(self, module: str, exclude: tuple[str, ...] = ()) -> dict[str, tuple[Path, str]]:
+        def excluded(name: str) -> bool:
+            return any(name == e or name.startswith(e + ".") for e in exclude)
+
+        if excluded(module):
+            raise CodeError(f"stage module {module!r} excludes itself ({', '.join(exclude)})")
         top = module.partition(".")[0]
         packages_before = set(self.packages)
         self.packages.add(top)  # a stage module's own top-level package is project code too
@@ -154,7 +161,7 @@ class CodeHasher:
             todo = [module]
             while todo:
                 name = todo.pop()
-                if name in out:
+                if name in out or excluded(name):
                     continue
                 found = self.resolve(name)
                 if found is None:

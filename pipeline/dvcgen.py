@@ -35,13 +35,14 @@ def dvc_stages(table: StageTable, root: Path | None = None) -> dict[str, dict]:
     for name, inputs in enabled_stages(cfg, table).items():
         spec = table.spec(name)
         try:
-            files = sorted(_rel(p, root) for p in hasher.module_files(spec.module).values())
+            files = sorted(_rel(p, root) for p in hasher.module_files(
+                spec.module, spec.unread_code(cfg)).values())
         except CodeError:  # not written yet: depend on the file it will be
             files = [spec.module.replace(".", "/") + ".py"]
         deps = files + [f".pipeline/refs/{i}.json" for i in inputs]
         stages[name] = {
             "cmd": f"pipeline run --only {name} -c {PARAMS_FILE}",
-            "params": [{PARAMS_FILE: list(spec.sections)}],
+            "params": [{PARAMS_FILE: list(spec.read_sections(cfg))}],
             "deps": deps,
             "outs": [{f".pipeline/refs/{name}.json": {"cache": False, "persist": True}}],
         }

@@ -126,16 +126,17 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
     for name, inputs in enabled_stages(cfg, table).items():
         spec = table.spec(name)
         try:
-            modules = hasher.module_hashes(spec.module)
+            modules = hasher.module_hashes(spec.module, spec.unread_code(cfg))
         except CodeError as e:
             raise PipelineError(f"stage {name!r}: {e}") from None
         code = combined_hash(modules)
+        sections = spec.read_sections(cfg)     # those its route reads (decision 0247)
         whole = {i: plans[i].key for i in inputs if not plans[i].spec.per_sequence}
         by_seq = [i for i in inputs if plans[i].spec.per_sequence]
         recipe: dict[str, Any] = {
             "stage": name,
             "code": code,
-            "config": {s: recipe_section(getattr(cfg, s), s) for s in spec.sections},
+            "config": {s: recipe_section(getattr(cfg, s), s) for s in sections},
             "inputs": whole,
             "schema_version": SCHEMA_VERSION,
         }
@@ -144,10 +145,10 @@ def plan(cfg: Any, table: StageTable, hasher: CodeHasher,
         reads: dict[str, tuple[int, ...]] = {}
         if spec.per_sequence:
             seq_config = {s: recipe_section(getattr(cfg, s), s, per_sequence=True)
-                          for s in spec.sections}
+                          for s in sections}
             data = spec.data(cfg, data_cache) if spec.data is not None else None
             for seq, split in _sequences(cfg, table, spec).items():
-                own = {s: sequence_entries(getattr(cfg, s), seq) for s in spec.sections}
+                own = {s: sequence_entries(getattr(cfg, s), seq) for s in sections}
                 config = {s: {**c, **own[s]} if own[s] else c for s, c in seq_config.items()}
                 r = {"stage": name, "code": code, "config": config, "sequence": seq,
                      "inputs": {**whole, **{i: plans[i].sequences.get(seq) for i in by_seq}},

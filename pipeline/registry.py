@@ -53,6 +53,15 @@ class StageSpec:
     # The roots that root-relative data paths in its artifact resolve against, under the
     # consumer's own config and store ((cfg, the stage's loaded inputs) -> roots).
     roots: Callable[[PipelineConfig, Mapping[str, Any]], tuple[Path, ...]] | None = None
+    # -- what a route leaves unread (decision 0247) --
+    # Project packages the stage imports only on a route this config does not take (a name
+    # covers its modules; what only they reach goes too), and extra config sections it then
+    # does not read: both stay out of its key, and the runner passes such a section as None.
+    # Stage 2 on the paper's tokens never imports the detection head: an edit of the head's
+    # code or of detect_predict's settings keeps its LoRA (tests/stages/vlm/test_stage2.py
+    # runs that route with the excluded packages unimportable).
+    unread_code: Callable[[PipelineConfig], tuple[str, ...]] = lambda cfg: ()
+    unread_sections: Callable[[PipelineConfig], tuple[str, ...]] = lambda cfg: ()
 
     @property
     def section(self) -> str:
@@ -61,8 +70,22 @@ class StageSpec:
 
     @property
     def sections(self) -> tuple[str, ...]:
-        """Every config section in the stage's recipe key."""
+        """Every config section the stage may read."""
         return (self.name, *self.extra_sections)
+
+    def read_sections(self, cfg: PipelineConfig) -> tuple[str, ...]:
+        """The config sections in its recipe key under `cfg`: those its route reads."""
+        unread = set(self.unread_sections(cfg))
+        return tuple(s for s in self.sections if s not in unread)
+
+
+def _head_code_unread(cfg: PipelineConfig) -> tuple[str, ...]:
+    # Stage 2 imports the detection library only when it reads the head's predictions
+    return () if cfg.finetune.reads_head else ("stages.detection",)
+
+
+def _head_settings_unread(cfg: PipelineConfig) -> tuple[str, ...]:
+    return () if cfg.finetune.reads_head else ("detect_predict",)
 
 
 def _always(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
@@ -182,10 +205,12 @@ STAGES: tuple[StageSpec, ...] = (
               _captioner_inputs("ingest", "project", "captions", "align"),
               # the head's tokens state what detect_predict's rule writes, chosen on val by
               # its settings (finetune.head_tokens, decision 0236)
-              extra_sections=("vlm", "captions", "detect_predict"), reads=_splits(*TRAIN_VAL)),
+              extra_sections=("vlm", "captions", "detect_predict"), reads=_splits(*TRAIN_VAL),
+              unread_code=_head_code_unread, unread_sections=_head_settings_unread),
     StageSpec("decode", "stages.decode",
               _captioner_inputs("ingest", "project", "captions", "align", "finetune"),
-              extra_sections=("vlm",), reads=lambda cfg: tuple(cfg.decode.splits)),
+              extra_sections=("vlm",), reads=lambda cfg: tuple(cfg.decode.splits),
+              unread_code=_head_code_unread),
     # The prior baseline is the modal train caption; the rest is the scored split (val or test).
     StageSpec("score", "stages.score", _score_inputs,
               reads=lambda cfg: ("train", cfg.score.split)),

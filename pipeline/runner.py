@@ -121,7 +121,8 @@ class Runner:
     def _execute(self, p: StagePlan, force: bool) -> dict[str, int] | None:
         module = self._import(p)
         section = getattr(self.cfg, p.spec.section)
-        extras = {s: getattr(self.cfg, s) for s in p.spec.extra_sections}
+        read = p.spec.read_sections(self.cfg)      # a section its key leaves out: None
+        extras = {s: getattr(self.cfg, s) if s in read else None for s in p.spec.extra_sections}
         inputs = self._inputs(p)
         try:
             for art in inputs.values():

@@ -102,3 +102,13 @@ def test_never_imports(proj):
     (proj / "b.py").write_text("raise SystemExit('imported!')\n")
     CodeHasher().module_hashes("hx.stage")
     assert "hx.b" not in sys.modules
+
+
+def test_an_excluded_package_and_what_only_it_reaches_leave_the_set(proj):
+    # hx.stage reaches hx.b (and through it schemas.base) only inside run(); hx.sub stays
+    mods = CodeHasher().module_hashes("hx.stage", exclude=("hx.b",))
+    assert set(mods) == {"hx", "hx.stage", "hx.sub", "hx.sub.a"}
+    assert set(CodeHasher().module_hashes("hx.stage", exclude=("hx.sub",))) == {
+        "hx", "hx.stage", "hx.b", "schemas", "schemas.base"}
+    with pytest.raises(CodeError, match="excludes itself"):
+        CodeHasher().module_hashes("hx.stage", exclude=("hx",))

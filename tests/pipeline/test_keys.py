@@ -148,3 +148,20 @@ def test_a_no_op_reads_no_per_file_cache_and_still_sees_an_in_place_edit(tmp_pat
     (root / "2" / "info_label" / "00010_00010.txt").write_text("label of 2, revised, longer\n")
     again = sequences_digest([root], [1, 2, 5], cache)
     assert again[2] != first[2] and again[1] == first[1] and again[5] == first[5]
+
+
+@pytest.mark.parametrize("profile", ["demo", "paper"])
+def test_stage2_on_the_papers_tokens_is_keyed_without_the_head(hasher, profile):
+    """Decision 0247: with `finetune.encoder: radar` Stage 2 never imports the detection
+    library nor reads detect_predict's settings, so neither enters its key; with the head's
+    tokens both do."""
+    for encoder, reads_head in (("radar", False), ("radar_detections", True)):
+        sets = [f"finetune.encoder={encoder}", "detect.enabled=true"]
+        base = _plans(hasher, profile, *sets)
+        edited = _plans(hasher, profile, *sets, "detect_predict.nms_m=2.5")
+        for stage in ("finetune", "decode"):
+            heads = [m for m in base[stage].code_modules if m.startswith("stages.detection")]
+            assert bool(heads) == reads_head, (encoder, stage, heads)
+        assert ("detect_predict" in base["finetune"].recipe["config"]) == reads_head
+        assert (edited["finetune"].key != base["finetune"].key) == reads_head
+        assert edited["detect_predict"].key != base["detect_predict"].key

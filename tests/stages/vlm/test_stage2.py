@@ -36,13 +36,43 @@ def stage_inputs(tiny_vlm):
     return root, {"captions": cap, "lm_prior": lm, "align": align, "project": project}, records
 
 
+@pytest.fixture
+def head_unimportable(monkeypatch):
+    """What the paper's Stage 2 key leaves out (pipeline/registry.py `unread_code`, decision
+    0247) cannot be imported: a route that used it would fail here instead of keeping a stale
+    artifact."""
+    import importlib.abc
+
+    from pipeline.config import load_config
+    from pipeline.registry import DEFAULT_TABLE
+
+    cfg = load_config("demo", ["finetune.encoder=radar"]).config
+    unread = {n for stage in ("finetune", "decode")
+              for n in DEFAULT_TABLE.spec(stage).unread_code(cfg)}
+    assert unread, "the paper route's key leaves nothing out: nothing to guard"
+
+    def blocked(name):
+        return any(name == u or name.startswith(u + ".") for u in unread)
+
+    class Refuse(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if blocked(name):
+                raise ImportError(f"{name}: outside the paper Stage 2's code key")
+            return None
+
+    for name in [m for m in sys.modules if blocked(m)]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setattr(sys, "meta_path", [Refuse(), *sys.meta_path])
+    return unread
+
+
 def _cfg(**kw):
     # the paper's Stage 2 (the frozen Stage-1 tokens); radar_detections: test_detection_tokens.py
     return FinetuneConfig(**{"encoder": "radar", "epochs": 2, "batch_size": 8, "lr": 3e-3,
                              "lora_r": 4, **kw})
 
 
-def test_finetune_then_decode(stage_inputs):
+def test_finetune_then_decode(stage_inputs, head_unimportable):
     from stages import decode, finetune
 
     root, inputs, records = stage_inputs

@@ -108,8 +108,8 @@ class FinetuneConfig(Section):
 # states its detections, with the numbers spelled in digits (decisions 0242, 0244).
 # The LM trains in bf16 where that was judged on val (`radar_detections`, `radar`: decision
 # 0238); the encoders trained end to end keep it in fp32: `camera`'s val loss was higher in bf16
-# on every seed, `radar_scratch`'s 0.003 higher on the mean of three (1.10x as fast),
-# `radar_tuned`'s was not judged (decision 0240).
+# on every seed, `radar_scratch`'s 0.003 higher on the mean of three seeds (1.10x as fast),
+# `radar_tuned`'s 0.003 higher on every seed (1.24x as fast) (decision 0240).
 PAPER_STAGE2 = {"epochs": 4, "lora_modules": "qk", "class_weight": 1.0, "precision": "auto",
                 "detection_digits": False, "gt_statements": 0.0}
 ENCODER_DEFAULTS = {"radar_detections": {"epochs": 12, "lora_modules": "all",

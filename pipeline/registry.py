@@ -79,13 +79,10 @@ class StageSpec:
         return tuple(s for s in self.sections if s not in unread)
 
 
-def _head_code_unread(cfg: PipelineConfig) -> tuple[str, ...]:
-    # Stage 2 imports the detection library only when it reads the head's predictions
-    return () if cfg.finetune.reads_head else ("stages.detection",)
-
-
-def _head_settings_unread(cfg: PipelineConfig) -> tuple[str, ...]:
-    return () if cfg.finetune.reads_head else ("detect_predict",)
+def _unread_without_the_head(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
+    # Stage 2 imports the detection library and reads detect_predict's settings only when it
+    # reads the head's predictions
+    return lambda cfg: () if cfg.finetune.reads_head else names
 
 
 def _always(*names: str) -> Callable[[PipelineConfig], tuple[str, ...]]:
@@ -206,11 +203,12 @@ STAGES: tuple[StageSpec, ...] = (
               # the head's tokens state what detect_predict's rule writes, chosen on val by
               # its settings (finetune.head_tokens, decision 0236)
               extra_sections=("vlm", "captions", "detect_predict"), reads=_splits(*TRAIN_VAL),
-              unread_code=_head_code_unread, unread_sections=_head_settings_unread),
+              unread_code=_unread_without_the_head("stages.detection"),
+              unread_sections=_unread_without_the_head("detect_predict")),
     StageSpec("decode", "stages.decode",
               _captioner_inputs("ingest", "project", "captions", "align", "finetune"),
               extra_sections=("vlm",), reads=lambda cfg: tuple(cfg.decode.splits),
-              unread_code=_head_code_unread),
+              unread_code=_unread_without_the_head("stages.detection")),
     # The prior baseline is the modal train caption; the rest is the scored split (val or test).
     StageSpec("score", "stages.score", _score_inputs,
               reads=lambda cfg: ("train", cfg.score.split)),

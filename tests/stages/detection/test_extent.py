@@ -140,3 +140,30 @@ def test_features_do_not_depend_on_the_chunk():
     assert whole.shape == (40, extent.N_FEATURES)
     assert np.array_equal(whole, extent.features_at(z, DEMO_AXES, frames, rng, az, DB, chunk=3))
     assert extent.features_at(z, DEMO_AXES, [], [], [], DB).shape == (0, extent.N_FEATURES)
+
+
+def test_detect_predict_reads_power_in_db_and_refuses_a_classifier_without_its_scale():
+    """`rule.truck_logits` turns the frames' power into the row z-scores and dB the classifier
+    was fitted on (its `row_stats`, `db_per_unit`). A classifier fitted before the dB features
+    (decision 0245) has no `db_per_unit`: it is refused by name, with the command that mends it."""
+    import torch
+
+    from stages.detection import rule
+
+    z, objects = _frames(120)
+    model = extent.fit(_features(z, objects), [t for *_, t in objects])
+    mean, std = np.full(64, 10.0), np.full(64, 4.0)
+    power = torch.tensor(z * std[None, :, None] + mean[None, :, None])
+    model = {**model, "row_stats": [mean.tolist(), std.tolist()], "db_per_unit": 0.5}  # 2 dB/z
+    dets = [[{"class": "Sedan", "range_m": r, "azimuth_deg": a},
+             {"class": "Pedestrian", "range_m": r, "azimuth_deg": a}] for r, a, _ in objects]
+    got = rule.truck_logits(model, dets, power, DEMO_AXES)
+    want = extent.vehicle_logits(model, dets, torch.tensor(z), DEMO_AXES, DB)
+    assert np.allclose([f[0] for f in got], [f[0] for f in want], atol=1e-4)
+    assert all(f[1] is None for f in got)                       # not a vehicle: no logit
+    truck = np.array([t for *_, t in objects])
+    logit = np.array([f[0] for f in got])
+    assert logit[truck].mean() > logit[~truck].mean() + 2       # it still tells them apart
+    old = {k: v for k, v in model.items() if k != "db_per_unit"}
+    with pytest.raises(ValueError, match="no db_per_unit.*pipeline run --until detect"):
+        rule.truck_logits(old, dets, power, DEMO_AXES)

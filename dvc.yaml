@@ -552,6 +552,7 @@ stages:
     - schemas/score.py
     - stages/__init__.py
     - stages/captioning/__init__.py
+    - stages/captioning/bootstrap.py
     - stages/captioning/figures.py
     - stages/captioning/heatmap.py
     - stages/captioning/metrics.py

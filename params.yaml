@@ -210,7 +210,7 @@ score:
   predictions: null       # a predictions JSONL to score instead of decode's output
   format: null            # null: the captions stage's format
   split: test             # val | test: val decides (every choice), test reports
-  bootstrap: 1000
+  bootstrap: 4000         # replicates: a 2.5 % bound to within ±0.5 % of the draws (0248)
   ci_level: 0.95
   seed: 0
   qualitative_per_weather: 2

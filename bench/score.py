@@ -1,10 +1,10 @@
 """Benchmark: parse and score N synthetic frames (default 10,000) as the score stage does.
 
 Times `stages.score.score_texts` (GT parsing, prediction parsing, matching, overall /
-per-weather / per-sequence metrics, the prior baseline, 1,000-replicate bootstrap CIs and the
-paired one against the prior); file I/O and figures are not included. Target: ≤ 5 s for 10,000 frames on one CPU core.
+per-weather / per-sequence metrics, the prior baseline, bootstrap CIs at `score.bootstrap`'s
+default replicates and the paired ones against the prior); file I/O and figures are not included. Target: ≤ 5 s for 10,000 frames on one CPU core.
 
-    python bench/score.py [--frames 10000] [--format json|prose] [--bootstrap 1000]
+    python bench/score.py [--frames 10000] [--format json|prose] [--bootstrap 4000]
 """
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10_000)
     ap.add_argument("--format", choices=("json", "prose"), default="json")
-    ap.add_argument("--bootstrap", type=int, default=1000)
+    ap.add_argument("--bootstrap", type=int, default=ScoreConfig().bootstrap)
     args = ap.parse_args()
     rows, rnd = synthetic(args.frames)
     texts = predictions(rows, args.format, rnd)

@@ -4,10 +4,11 @@ claims.md and claims.json beside Table I.
 A claim is a list of *parts* (a figure against a threshold, or a paired difference between two
 configurations on the same frames). A part is `reproduced` when its CI lies wholly on the side
 the paper states, `contradicted` when it lies wholly on the other side, `inconclusive` when it
-straddles the boundary or has no CI. A claim is contradicted if any part is, reproduced if every
+straddles the boundary or has no CI, or when a paired CI is at the edge (a bound's
+Monte-Carlo interval holds 0, decision 0248). A claim is contradicted if any part is, reproduced if every
 part is, inconclusive otherwise. Point estimates never decide. Paired differences come from the
 score artifacts' per-frame counts (frame_stats.npz) and the same sequence-level bootstrap as
-`score` (stages/captioning/metrics.py: sequences resampled within weather, frames within them).
+`score` (stages/captioning/bootstrap.py: sequences resampled within weather, frames within them).
 """
 from __future__ import annotations
 
@@ -73,6 +74,18 @@ def side(ci: list | None, threshold: float = 0.0, above: bool = True) -> str:
     return INCONCLUSIVE
 
 
+def paired_part(test: str, d: dict, above: bool, note: str = "") -> Part:
+    """A part from a paired difference (`bootstrap.paired_difference`) judged against 0. A CI at
+    the edge (a bound's Monte-Carlo interval holds 0) decides nothing: which side of 0 the
+    bound fell on is the bootstrap draw's call (decision 0248)."""
+    verdict = side(d.get("ci"), 0.0, above)
+    if d.get("edge") and verdict != INCONCLUSIVE:
+        verdict = INCONCLUSIVE
+        note = "; ".join(filter(None, [note, "at the edge: a bound's Monte-Carlo interval "
+                                       "holds 0 (raise n_boot)"]))
+    return Part(test, d.get("diff"), d.get("ci"), verdict, note)
+
+
 def near_zero(ci: list | None, margin: float = NEAR_ZERO) -> str:
     """"≈ 0": reproduced when the CI lies within ±margin, contradicted when it excludes 0."""
     if not ci or None in ci:
@@ -107,7 +120,7 @@ class Evidence:
         """metric(a) − metric(b) on the frames both scored: {"diff", "ci", "per_weather"}."""
         import numpy as np
 
-        from stages.captioning.metrics import paired_difference
+        from stages.captioning.bootstrap import paired_difference
 
         if a not in self.frame_stats or b not in self.frame_stats:
             return None
@@ -138,7 +151,7 @@ def _diff_part(ev: Evidence, a: str, b: str, metric: str, above: bool, test: str
         d = d["per_weather"].get(weather)
     if d is None:
         return Part(test, None, None, INCONCLUSIVE, "no paired frames")
-    return Part(test, d["diff"], d["ci"], side(d["ci"], 0.0, above))
+    return paired_part(test, d, above)
 
 
 def c1(ev: Evidence) -> Claim:
@@ -220,13 +233,13 @@ def c6(ev: Evidence) -> Claim:
     for name, test, judge in (
             ("5ch-json-nonorm", f"no LayerNorm: F1(real) − F1(zeros) within ±{NEAR_ZERO}",
              near_zero),
-            ("5ch-json", "with LayerNorm: F1(real) − F1(zeros) > 0",
-             lambda ci: side(ci, 0.0, True))):
+            ("5ch-json", "with LayerNorm: F1(real) − F1(zeros) > 0", None)):
         swap = ev.scores[name].get("swap_test") or {}
         drop = swap.get("f1_drop_zeros") or {}
-        c.parts.append(Part(test, drop.get("diff"), drop.get("ci"), judge(drop.get("ci")),
-                            f"swap verdict: {swap.get('verdict', 'not run')}; changed "
-                            f"{swap.get('changed_fraction_zeros', float('nan')):.2f} of captions"))
+        note = (f"swap verdict: {swap.get('verdict', 'not run')}; changed "
+                f"{swap.get('changed_fraction_zeros', float('nan')):.2f} of captions")
+        c.parts.append(paired_part(test, drop, True, note) if judge is None else
+                       Part(test, drop.get("diff"), drop.get("ci"), judge(drop.get("ci")), note))
     return c
 
 
@@ -266,7 +279,7 @@ def c8(ev: Evidence) -> Claim:
                         and d is not None else "not computed (score.bootstrap 0?)")
                 c.parts.append(Part(test, None, None, INCONCLUSIVE, note))
                 continue
-            c.parts.append(Part(test, d["diff"], d.get("ci"), side(d.get("ci"), 0.0, above)))
+            c.parts.append(paired_part(test, d, above))
     if not c.parts:
         c.parts.append(Part("a detection head is needed", None, None, INCONCLUSIVE,
                             f"no score of {', '.join(s for _, s, _ in HEAD_COLUMNS)} has a "

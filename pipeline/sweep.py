@@ -378,11 +378,12 @@ def paired_slope(weather: str, levels: list[LevelResult], routes: Sequence[int],
                  seed: int, ci_level: float, metric: str = "f1") -> dict[str, Any]:
     """The least-squares slope of `metric` against decades of severity, with a paired bootstrap:
     frame t of route r at every level is one row (the same objects, another weather), and a
-    replicate resamples routes, then frames within them (captioning.metrics.
+    replicate resamples routes, then frames within them (captioning.bootstrap.
     sequence_replicates), for every level at once."""
     import numpy as np
 
-    from stages.captioning.metrics import metrics_from_sums, sequence_replicates
+    from stages.captioning.bootstrap import sequence_replicates
+    from stages.captioning.metrics import metrics_from_sums
 
     out: dict[str, Any] = {"metric": metric, "x": ("-log10(visibility m)" if weather == "fog"
                                                    else "log10(snowfall mm/h)"),

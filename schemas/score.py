@@ -15,8 +15,10 @@ class ScoreConfig(Section):
     # The frames scored: val decides (every choice), test reports. A predictions file is scored
     # on every frame of this split (a frame it lacks is an empty prediction, "missing").
     split: Literal["val", "test"] = "test"
-    # bootstrap replicates for the CIs (0: no CIs)
-    bootstrap: int = Field(1000, ge=0, le=1_000_000)
+    # Bootstrap replicates for the CIs (0: no CIs). 4,000 puts a 95 % CI's bound within
+    # ±0.5 % of the replicate distribution of where other draws would put it (decision 0248);
+    # a bound whose Monte-Carlo interval still holds 0 is reported "at the edge".
+    bootstrap: int = Field(4000, ge=0, le=1_000_000)
     ci_level: float = Field(0.95, gt=0, lt=1)
     seed: Seed = 0
     qualitative_per_weather: int = Field(2, ge=0, le=8)  # frames per weather in qualitative.png

@@ -32,6 +32,8 @@ _CAPTION_KEYS = ("frame_id", "seq", "split", "weather", "prose", "json", "n_obje
 _TOKEN_NORMS = ("token_norm_projector", "token_norm_embedding")
 
 
+# The paired model − prior differences score reports, from one set of replicates.
+PAIRED_METRICS = ("f1", "range_mae", "azimuth_mae")
 MISSING = "missing"  # parse_status of a frame of the split that the predictions file lacks
 
 
@@ -148,7 +150,9 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     """scores.json's metric sections for generated `texts` (one per captions.jsonl row in
     `frames`; `missing[i]`: frame i had no prediction, scored as an empty one), plus the parsed
     GT and predicted objects and the per-frame stats. No I/O: the benchmark times this."""
-    from stages.captioning import metrics
+    import numpy as np
+
+    from stages.captioning import bootstrap, metrics
 
     weather, seq = [f["weather"] for f in frames], [f["seq"] for f in frames]
     missing = missing or [False] * len(frames)
@@ -170,21 +174,27 @@ def score_texts(frames: list[dict], texts: list[str], fmt: str, top_k: int, prio
     scores["baselines_per_sequence"] = {"prior": prior["per_sequence"]}
     scores["sequence_weather"] = {str(s): w for s, w in zip(seq, weather)}
     scores["sequences_per_weather"] = {w: len(s) for w, s in
-                                       metrics.sequences_by_weather(weather, seq).items()}
+                                       bootstrap.sequences_by_weather(weather, seq).items()}
     if cfg.bootstrap:
-        scores["ci"] = {"level": cfg.ci_level, **metrics.bootstrap_all(
-            stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level)}
-        prior_ci = metrics.bootstrap_all(prior_stats, weather, seq, cfg.bootstrap, cfg.seed,
-                                         cfg.ci_level)
+        # One resampling of [model, prior] serves both CIs and the paired differences.
+        both = bootstrap.sequence_replicates(np.concatenate([stats, prior_stats], axis=1),
+                                             weather, seq, cfg.bootstrap, cfg.seed)
+        width = stats.shape[1]
+        scores["ci"] = {"level": cfg.ci_level, **bootstrap.bootstrap_all(
+            stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level,
+            replicates=bootstrap.columns(both, slice(0, width)))}
+        prior_ci = bootstrap.bootstrap_all(
+            prior_stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level, per_sequence=False,
+            replicates=bootstrap.columns(both, slice(width, None)))
         scores["baselines_ci"] = {"prior": {"overall": prior_ci["overall"],
                                             "per_weather": prior_ci["per_weather"]}}
-        scores["vs_prior"] = metrics.paired_difference(stats, prior_stats, weather, seq,
-                                                       cfg.bootstrap, cfg.seed, cfg.ci_level)
-        # Range / azimuth error, model − prior on the same resampled sequences (< 0: the
-        # model's error is smaller); the issue-12 question "does it see *where* objects are?"
-        scores["vs_prior_mae"] = {m: metrics.paired_difference(
-            stats, prior_stats, weather, seq, cfg.bootstrap, cfg.seed, cfg.ci_level, metric=m)
-            for m in ("range_mae", "azimuth_mae")}
+        # F1, and range / azimuth error, model − prior on the same resampled sequences (< 0:
+        # the model's error is smaller); the issue-12 question "does it see *where* objects are?"
+        paired = bootstrap.paired_differences(stats, prior_stats, weather, seq, cfg.bootstrap,
+                                              cfg.seed, cfg.ci_level, PAIRED_METRICS,
+                                              replicates=both)
+        scores["vs_prior"] = paired.pop("f1")
+        scores["vs_prior_mae"] = paired
     scores["format"] = fmt
     status = [MISSING if m else NO_INPUT if a else r.status
               for r, m, a in zip(results, missing, absent)]
@@ -330,7 +340,7 @@ def _swap_test(decode: Artifact, texts: list[str], gt, frames, stats, fmt, top_k
                cfg: ScoreConfig) -> dict | None:
     """Captions with the radar replaced by zeros / noise: how many change, their F1, and the
     paired sequence-level bootstrap CI of F1(real) − F1(substitute)."""
-    from stages.captioning import metrics
+    from stages.captioning import bootstrap, metrics
 
     weather, seq = [f["weather"] for f in frames], [f["seq"] for f in frames]
     split_ids = {f["frame_id"] for f in frames}
@@ -353,8 +363,8 @@ def _swap_test(decode: Artifact, texts: list[str], gt, frames, stats, fmt, top_k
         out[f"f1_{kind}"] = metrics.summarise(sw_stats)["f1"]
         drop = None
         if cfg.bootstrap:
-            drop = metrics.paired_difference(stats, sw_stats, weather, seq, cfg.bootstrap,
-                                             cfg.seed, cfg.ci_level)
+            drop = bootstrap.paired_difference(stats, sw_stats, weather, seq, cfg.bootstrap,
+                                               cfg.seed, cfg.ci_level)
             out[f"f1_drop_{kind}"] = drop
         verdicts.append(swap_verdict(changed, drop and drop["ci"]))
         out[f"verdict_{kind}"] = verdicts[-1]

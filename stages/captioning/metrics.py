@@ -2,8 +2,8 @@
 
 Each frame reduces to a row of additive counts (`STATS`); every metric is a ratio of column
 sums, so overall / per-weather / per-sequence scores and bootstrap replicates are all one matrix
-product over the same per-frame table. CIs resample *sequences* (stratified by weather), then
-frames within them: frames of one route are not independent draws of a weather (decision 0110).
+product over the same per-frame table. The CIs are in `bootstrap.py`: `detect_predict` chooses
+its thresholds with these metrics, so an edit to the resampling must not re-key it (decision 0248).
 """
 from __future__ import annotations
 
@@ -189,151 +189,12 @@ def summarise(stats: np.ndarray) -> dict[str, float | int | None]:
 def by_group(stats: np.ndarray, labels: Sequence) -> dict[str, dict]:
     """summarise() per distinct label (e.g. weather, sequence), keys as strings, sorted."""
     labels = np.asarray([str(x) for x in labels])
-    return {g: summarise(stats[labels == g]) for g in sorted(set(labels.tolist()), key=_natural)}
+    return {g: summarise(stats[labels == g]) for g in sorted(set(labels.tolist()), key=natural_key)}
 
 
-def _natural(s: str):
+def natural_key(s: str):
+    """Sort key: numeric labels (sequences) in numeric order, before the others."""
     return (0, int(s), "") if s.isdigit() else (1, 0, s)
-
-
-def _draw_counts(rng: np.random.Generator, b: int, n: int) -> np.ndarray:
-    """(b × n) counts: each of b replicates draws n of n items with replacement."""
-    draws = rng.integers(0, n, size=(b, n))
-    return np.bincount((np.arange(b)[:, None] * n + draws).ravel(),
-                       minlength=b * n).reshape(b, n)
-
-
-def stratum_replicates(stats: np.ndarray, strata: Sequence, n_boot: int, seed: int,
-                       block: int = 100) -> dict[str, np.ndarray]:
-    """Bootstrap replicate sums per stratum: {stratum: (n_boot × width)}, each replicate
-    resampling a stratum's frames (rows) with replacement, keeping its size. The per-sequence
-    CIs use it with strata = sequences: frame-to-frame variation within one route."""
-    rng = np.random.default_rng(seed)
-    strata = np.asarray([str(x) for x in strata])
-    out = {}
-    for name in sorted(set(strata.tolist()), key=_natural):
-        part = stats[strata == name]
-        n = part.shape[0]
-        reps = []
-        for start in range(0, n_boot, block):
-            b = min(block, n_boot - start)
-            reps.append(_draw_counts(rng, b, n) @ part)
-        out[name] = np.concatenate(reps) if reps else np.zeros((0, stats.shape[1]))
-    return out
-
-
-RESAMPLING = ("sequences, stratified by weather (each replicate draws as many sequences of a "
-              "weather as it has, with replacement), then frames within each drawn sequence")
-
-
-def sequences_by_weather(weather: Sequence, seq: Sequence) -> dict[str, list[str]]:
-    """{weather: [its sequences]} (natural order); a sequence with two weathers is an error."""
-    weather_of: dict[str, str] = {}
-    for s, w in zip(seq, weather):
-        s, w = str(s), str(w)
-        if weather_of.setdefault(s, w) != w:
-            raise ValueError(f"sequence {s} has frames of two weathers ({weather_of[s]!r}, {w!r})")
-    out: dict[str, list[str]] = {}
-    for s in sorted(weather_of, key=_natural):
-        out.setdefault(weather_of[s], []).append(s)
-    return {w: out[w] for w in sorted(out, key=_natural)}
-
-
-def sequence_replicates(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int,
-                        seed: int, block: int = 100) -> dict[str, np.ndarray]:
-    """Two-stage bootstrap replicate sums per weather: {weather: (n_boot × width)}.
-
-    The unit resampled is the sequence (a route): within each weather, a replicate draws as many
-    of its sequences as it has, with replacement, and within each drawn sequence as many of its
-    frames as it has, with replacement (a sequence drawn twice gets two frame draws). Weathers
-    are drawn independently, so the replicate of everything is the sum over weathers. With one
-    sequence of a weather, its interval only reflects frames of that one route."""
-    rng = np.random.default_rng(seed)
-    seq_labels = np.asarray([str(s) for s in seq])
-    groups = sequences_by_weather(weather, seq)
-    rows = {s: np.flatnonzero(seq_labels == s) for ss in groups.values() for s in ss}
-    out = {}
-    for w, members in groups.items():
-        k = len(members)
-        reps = []
-        for start in range(0, n_boot, block):
-            b = min(block, n_boot - start)
-            mult = _draw_counts(rng, b, k)
-            acc = np.zeros((b, stats.shape[1]))
-            for j, s in enumerate(members):
-                part = stats[rows[s]]
-                n, m = part.shape[0], mult[:, j]
-                if not m.any():
-                    continue
-                rep = np.repeat(np.arange(b), m * n)
-                draws = rng.integers(0, n, size=rep.size)
-                acc += np.bincount(rep * n + draws, minlength=b * n).reshape(b, n) @ part
-            reps.append(acc)
-        out[w] = np.concatenate(reps) if reps else np.zeros((0, stats.shape[1]))
-    return out
-
-
-def intervals(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list[float | None]]:
-    """Percentile intervals of every metric over replicate sums (n_boot × len(STATS))."""
-    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
-    out = {}
-    for name, values in metrics_from_sums(replicate_sums).items():
-        ok = values[np.isfinite(values)]
-        out[name] = [float(v) for v in np.percentile(ok, q)] if ok.size else [None, None]
-    return out
-
-
-def bootstrap(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
-              level: float = 0.95) -> dict[str, list[float | None]]:
-    """Percentile CIs over all frames from the sequence-level bootstrap."""
-    reps = sequence_replicates(stats, weather, seq, n_boot, seed)
-    return intervals(sum(reps.values(), np.zeros((n_boot, stats.shape[1]))), level)
-
-
-def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
-                  level: float = 0.95) -> dict[str, dict]:
-    """CIs overall and per weather from one sequence-level resampling (`sequence_replicates`),
-    per sequence from frames within it; `resampling` names the unit and the counts."""
-    reps = sequence_replicates(stats, weather, seq, n_boot, seed)
-    total = sum(reps.values(), np.zeros((n_boot, stats.shape[1])))
-    frames = stratum_replicates(stats, seq, n_boot, seed + 1)
-    groups = sequences_by_weather(weather, seq)
-    return {"resampling": {"unit": "sequence", "strata": "weather", "within": "frames",
-                           "replicates": n_boot, "description": RESAMPLING,
-                           "sequences_per_weather": {w: len(s) for w, s in groups.items()}},
-            "overall": intervals(total, level),
-            "per_weather": {w: intervals(r, level) for w, r in reps.items()},
-            "per_sequence": {s: intervals(r, level) for s, r in frames.items()}}
-
-
-def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, seq: Sequence,
-                      n_boot: int, seed: int, level: float = 0.95,
-                      metric: str = "f1") -> dict:
-    """`metric`(stats) − `metric`(other) on the same frames, with a *paired* sequence-level
-    bootstrap: every replicate resamples one set of sequences and frames (`sequence_replicates`)
-    for both, so the interval is of the difference itself, not two intervals compared (the
-    other's figure is an estimate too). Overall and per weather: {"diff", "ci", "p_better"},
-    p_better = the share of replicates in which `stats` scores higher."""
-    width = stats.shape[1]
-    reps = sequence_replicates(np.concatenate([stats, other], axis=1), weather, seq, n_boot,
-                               seed)
-    labels = np.asarray([str(w) for w in weather])
-    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
-
-    def compare(rows: np.ndarray, replicate_sums: np.ndarray) -> dict:
-        point = (metrics_from_sums(stats[rows].sum(0))[metric]
-                 - metrics_from_sums(other[rows].sum(0))[metric])
-        d = (metrics_from_sums(replicate_sums[:, :width])[metric]
-             - metrics_from_sums(replicate_sums[:, width:])[metric])
-        d = d[np.isfinite(d)]
-        return {"diff": _clean(point),
-                "ci": [float(v) for v in np.percentile(d, q)] if d.size else [None, None],
-                "p_better": float((d > 0).mean()) if d.size else None}
-
-    total = sum(reps.values(), np.zeros((n_boot, 2 * width)))
-    return {"metric": metric, "level": level, "unit": "sequence",
-            **compare(np.ones(len(labels), bool), total),
-            "per_weather": {w: compare(labels == w, r) for w, r in reps.items()}}
 
 
 def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
@@ -342,7 +203,5 @@ def score_frames(stats: np.ndarray, weather: Sequence, seq: Sequence) -> dict:
             "per_sequence": by_group(stats, seq)}
 
 
-__all__ = ["STATS", "METRICS", "RESAMPLING", "frame_stats", "summarise", "by_group",
-           "bootstrap", "bootstrap_all", "stratum_replicates", "sequence_replicates",
-           "sequences_by_weather", "intervals", "score_frames", "metrics_from_sums",
-           "paired_difference"]
+__all__ = ["STATS", "METRICS", "frame_stats", "summarise", "by_group", "score_frames",
+           "metrics_from_sums", "matched_pairs", "natural_key"]

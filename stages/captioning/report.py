@@ -39,6 +39,7 @@ def render(scores: dict, *, fmt: str, source: str, level: float) -> str:
               *_prior_note(scores.get("prior_definition")), "",
               *_versus_prior(o.get("f1"), p.get("f1"), scores.get("vs_prior"), pct),
               *_errors_versus_prior(scores.get("vs_prior_mae"), pct),
+              *_weathers_versus_prior(scores, pct),
               "## Per weather", "",
               "| Weather | Sequences | Frames | F1 | Precision | Recall | Range MAE | "
               "Bearing acc. | Azimuth MAE | Hallucination | Prior F1 | Prior halluc. |",
@@ -111,13 +112,27 @@ def _versus_prior(f1, prior_f1, paired: dict | None, pct: str) -> list[str]:
     lo, hi = interval
     line += (f" (paired {pct} CI [{lo:+.3f}, {hi:+.3f}]; the model is better in "
              f"{paired['p_better'] * 100:.0f}% of bootstrap resamples)")
+    edge = edge_note(paired)
     if lo > 0:
-        return [f"{line}: above the prior.", ""]
+        return [f"{line}: above the prior{edge}.", ""]
     if hi < 0:
-        return [f"> **WARNING — BELOW THE PRIOR.** {line}.", ""]
+        return [f"> **WARNING — BELOW THE PRIOR.** {line}{edge}.", ""]
     return [f"> **WARNING — NOT DISTINGUISHABLE FROM THE PRIOR.** {line}: on these frames the "
             "model is not reliably better than always predicting the most frequent train "
-            "caption pattern.", ""]
+            f"caption pattern{edge}.", ""]
+
+
+def edge_note(paired: dict | None, digits: int = 3, short: bool = False) -> str:
+    """'' unless the paired CI is at the edge (`bootstrap.paired_difference`'s `edge`): a bound
+    whose Monte-Carlo interval holds 0, so more replicates may move it across 0."""
+    if not (paired or {}).get("edge"):
+        return ""
+    if short:
+        return " (at the edge: a bound's Monte-Carlo interval holds 0)"
+    shown = "; ".join(f"[{a:+.{digits}f}, {b:+.{digits}f}]" for a, b in paired["ci_mc"])
+    return (f" — **at the edge**: the bounds' Monte-Carlo intervals ({shown}) hold 0, so "
+            "whether this CI excludes 0 is the bootstrap draw's call; rerun with a larger "
+            "`score.bootstrap` before reading it as settled")
 
 
 def _errors_versus_prior(paired: dict | None, pct: str) -> list[str]:
@@ -135,8 +150,46 @@ def _errors_versus_prior(paired: dict | None, pct: str) -> list[str]:
             continue
         verdict = ("below the prior's" if hi < 0 else "above the prior's" if lo > 0
                    else "not distinguishable from the prior's")
-        lines.append(f"* {text} (paired {pct} CI [{lo:+.1f}, {hi:+.1f}]): {verdict}.")
+        lines.append(f"* {text} (paired {pct} CI [{lo:+.1f}, {hi:+.1f}]): {verdict}"
+                     f"{edge_note(d, 2)}.")
     return lines + [""] if lines else []
+
+
+def _weathers_versus_prior(scores: dict, pct: str) -> list[str]:
+    """Per weather, model − prior by the same paired CIs: a claim about a weather (the held-out
+    fog and light snow above all) is read here, not from the overall figures."""
+    paired = {"F1": scores.get("vs_prior") or {},
+              **{label: (scores.get("vs_prior_mae") or {}).get(key) or {}
+                 for label, key in (("Range MAE", "range_mae"), ("Azimuth MAE", "azimuth_mae"))}}
+    weathers = list((paired["F1"].get("per_weather") or {}))
+    if not weathers:
+        return []
+    n_seq = scores.get("sequences_per_weather", {})
+    lines = [f"Per weather, model − prior (paired {pct} CIs over the weather's sequences; F1: "
+             "above 0 is better, errors: below 0 is better):", "",
+             "| Weather | Sequences | F1 − prior | Range MAE − prior (m) | Azimuth MAE − prior (°) |",
+             "|---|---|---|---|---|"]
+    for w in weathers:
+        cells = []
+        for label, higher in (("F1", True), ("Range MAE", False), ("Azimuth MAE", False)):
+            d = (paired[label].get("per_weather") or {}).get(w) or {}
+            if d.get("diff") is None:
+                cells.append("—")
+                continue
+            digits = 3 if label == "F1" else 1
+            lo, hi = d.get("ci") or (None, None)
+            text = f"{d['diff']:+.{digits}f}"
+            if lo is not None and hi is not None:
+                better = lo > 0 if higher else hi < 0
+                worse = hi < 0 if higher else lo > 0
+                text += (f" [{lo:+.{digits}f}, {hi:+.{digits}f}] "
+                         + ("better" if better else "worse" if worse else "holds 0"))
+                if d.get("edge"):
+                    text += " (at the edge)"
+            cells.append(text)
+        lines.append(f"| {w} | {n_seq.get(w, '?')} | " + " | ".join(cells) + " |")
+    return lines + ["", "\"at the edge\": a bound's Monte-Carlo interval holds 0, so more "
+                    "replicates may move it across 0 (decision 0248).", ""]
 
 
 def _swap_section(swap: dict | None) -> list[str]:
@@ -151,7 +204,7 @@ def _swap_section(swap: dict | None) -> list[str]:
         ci_text = "" if not ci or None in ci else f" [{ci[0]:+.3f}, {ci[1]:+.3f}]"
         lines.append(f"| {label} | {_fmt(swap[f'changed_fraction_{kind}'], 3)} | "
                      f"{_fmt(swap[f'f1_{kind}'], 3)} | {diff}{ci_text} | "
-                     f"{swap.get(f'verdict_{kind}', '?')} |")
+                     f"{swap.get(f'verdict_{kind}', '?')}{edge_note(drop, short=True)} |")
     verdict = swap.get("verdict")
     lines.append("")
     if verdict == "depends on the radar":

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.captioning import metrics, parse
+from stages.captioning import bootstrap, metrics, parse
 from stages.captioning.metrics import NEAR_AZIMUTH_DEG, NEAR_RANGE_M
+from stages.captioning.report import edge_note
 from stages.captioning.table1 import fmt
 from stages.common.jsonl import InputError, read_jsonl
 
@@ -93,17 +94,16 @@ def score_head(detect_dir: Path, probes: Mapping[str, object], captions: list[di
         model_stats, model_parsed = _stats(frames, model_texts, model_fmt, top_k)
         out["model_counting"] = counting(frames, model_parsed, top_k)
     if n_boot:
-        out["ci"] = {"level": level, **metrics.bootstrap_all(head_stats, weather, seq, n_boot,
-                                                             seed, level)}
-        out["vs_prior"] = metrics.paired_difference(head_stats, prior_stats, weather, seq,
-                                                    n_boot, seed, level)
+        out["ci"] = {"level": level, **bootstrap.bootstrap_all(head_stats, weather, seq, n_boot,
+                                                               seed, level)}
+        out["vs_prior"] = bootstrap.paired_difference(head_stats, prior_stats, weather, seq,
+                                                      n_boot, seed, level)
         if model_texts is not None:
-            out["vs_model"] = metrics.paired_difference(head_stats, model_stats, weather, seq,
-                                                        n_boot, seed, level)
-            # the tokenisation question: range / azimuth error, head − captioner
-            out["vs_model_mae"] = {m: metrics.paired_difference(
-                head_stats, model_stats, weather, seq, n_boot, seed, level, metric=m)
-                for m in ("range_mae", "azimuth_mae")}
+            # the tokenisation question: F1 and range / azimuth error, head − captioner
+            paired = bootstrap.paired_differences(head_stats, model_stats, weather, seq, n_boot,
+                                                  seed, level, ("f1", "range_mae", "azimuth_mae"))
+            out["vs_model"] = paired.pop("f1")
+            out["vs_model_mae"] = paired
     out["bev_ap"] = det_metrics.evaluate(
         [objects[f["frame_id"]] for f in frames], [boxes[f["frame_id"]] for f in frames],
         weather, seq, n_boot=min(n_boot, 500), seed=seed, level=level)
@@ -136,7 +136,8 @@ def report_section(head: dict) -> str:
         if d and d.get("diff") is not None:
             lines.append(f"* {label} head − {name}: {_f(d['diff'])} "
                          f"(paired {int(d['level'] * 100)} % CI {_f(d['ci'][0])} to "
-                         f"{_f(d['ci'][1])}; P(head higher) {_f(d['p_better'], 2)})")
+                         f"{_f(d['ci'][1])}; P(head higher) {_f(d['p_better'], 2)})"
+                         f"{edge_note(d)}")
     ap = head["bev_ap"]
     names = [k for k in ap["overall"]]
     lines += ["", f"BEV AP (R{ap['recall_points']}, rotated boxes) over {ap['region']['name']}; "

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pipeline import claims
-from stages.captioning import metrics
+from stages.captioning import bootstrap, metrics
 
 C = {name: i for i, name in enumerate(metrics.STATS)}
 
@@ -39,7 +39,7 @@ def _frames(tmp_path, name, tp, n_gt, weather, seq, halluc=None):
              seq=np.array([str(q) for q in seq]), weather=np.array(weather))
     scores = {"overall": metrics.summarise(s),
               "per_weather": metrics.by_group(s, weather),
-              "ci": metrics.bootstrap_all(s, weather, seq, 300, 0)}
+              "ci": bootstrap.bootstrap_all(s, weather, seq, 300, 0)}
     return path, scores
 
 
@@ -112,5 +112,9 @@ def test_c8_reads_the_heads_paired_differences():
     head["vs_model"] = d(-0.2, -0.3, -0.1)                 # the VLM reads more: contradicted
     assert claims.c8(claims.Evidence(scores={"5ch-json": {"head": head}})).verdict == \
         claims.CONTRADICTED
+    edge = {**d(0.2, 0.01, 0.3), "edge": True, "ci_mc": [[-0.01, 0.03], [0.28, 0.32]]}
+    at_edge = claims.c8(claims.Evidence(scores={"5ch-json": {"head": {"vs_prior": edge}}}))
+    part = next(p for p in at_edge.parts if p.test == "F1 5ch-head − prior > 0")
+    assert part.verdict == claims.INCONCLUSIVE and "at the edge" in part.note   # 0248
     none = claims.c8(claims.Evidence(scores={"5ch-json": {}}))
     assert none.verdict == claims.INCONCLUSIVE and "detect.enabled" in none.parts[0].note

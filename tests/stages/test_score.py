@@ -316,8 +316,88 @@ def test_report_judges_the_errors_against_the_prior_by_the_paired_ci():
     assert _errors_versus_prior(None, "95%") == []
 
 
+def test_a_percentile_s_monte_carlo_interval_covers_other_draws_and_shrinks():
+    """`percentile_mc_interval` from one draw of B replicates should hold the same percentile
+    of ~95 % of independent draws (what another `score.seed` or replicate count would give),
+    and narrow as 1/sqrt(B)."""
+    from stages.captioning import bootstrap
+
+    rng = np.random.default_rng(1)
+    width = {}
+    for n in (1000, 4000):
+        lo, hi = bootstrap.percentile_mc_interval(rng.normal(size=n), 2.5)
+        others = np.array([np.percentile(rng.normal(size=n), 2.5) for _ in range(400)])
+        covered = ((lo <= others) & (others <= hi)).mean()
+        assert 0.85 <= covered <= 1.0, (n, covered)
+        assert lo < -1.96 < hi            # the true 2.5th percentile, too
+        width[n] = hi - lo
+    assert 1.5 < width[1000] / width[4000] < 2.7, width
+    small = bootstrap.percentile_mc_interval(np.arange(10.0), 50)
+    assert small[0] <= 4.5 <= small[1] and 0 <= small[0] and small[1] <= 9
+
+
+def test_a_paired_ci_at_the_edge_says_so():
+    """`edge` is True exactly when a bound's Monte-Carlo interval holds 0, and the report then
+    says the CI's verdict is the draw's call (decision 0248)."""
+    from stages.captioning import bootstrap, metrics
+    from stages.captioning.report import _errors_versus_prior, _versus_prior
+
+    rng = np.random.default_rng(0)
+    seq = np.repeat(np.arange(12), 20)
+    weather = np.where(seq < 6, "fog", "normal")
+    c = {name: i for i, name in enumerate(metrics.STATS)}
+    n_gt = rng.integers(1, 4, size=seq.size)
+    seen = []
+    for shift in np.linspace(0.0, 0.6, 13):
+        tp_a = np.minimum(n_gt, rng.integers(0, 3, size=seq.size))
+        tp_b = np.minimum(n_gt, tp_a + (rng.random(seq.size) < shift * (seq % 3 == 0)))
+        ab = []
+        for tp in (tp_a, tp_b):
+            st = np.zeros((seq.size, len(metrics.STATS)))
+            st[:, c["tp"]], st[:, c["n_pred"]], st[:, c["n_gt"]] = tp, np.maximum(tp, 1), n_gt
+            st[:, c["frames"]] = 1
+            ab.append(st)
+        d = bootstrap.paired_difference(ab[1], ab[0], weather, seq, n_boot=400, seed=0)
+        for block in (d, *d["per_weather"].values()):
+            (a0, a1), (b0, b1) = block["ci_mc"]
+            assert a0 <= block["ci"][0] <= a1 and b0 <= block["ci"][1] <= b1
+            assert block["edge"] == (a0 <= 0 <= a1 or b0 <= 0 <= b1)
+            seen.append(block["edge"])
+    assert any(seen) and not all(seen)      # the sweep crosses the edge: both cases occur
+
+    edge = {"diff": 0.05, "ci": [0.004, 0.1], "p_better": 0.97, "edge": True,
+            "ci_mc": [[-0.002, 0.01], [0.09, 0.11]]}
+    line = _versus_prior(0.6, 0.55, edge, "95%")[0]
+    assert "above the prior" in line and "at the edge" in line and "score.bootstrap" in line
+    assert "at the edge" not in _versus_prior(0.6, 0.55, {**edge, "edge": False}, "95%")[0]
+    assert "at the edge" in _errors_versus_prior({"range_mae": edge}, "95%")[0]
+
+
+def test_report_judges_each_weather_against_the_prior_by_its_paired_ci():
+    from stages.captioning.report import _weathers_versus_prior
+
+    def paired(diff, lo, hi, edge=False):
+        return {"diff": diff, "ci": [lo, hi], "edge": edge}
+
+    scores = {"sequences_per_weather": {"fog": 3, "normal": 2},
+              "vs_prior": {"per_weather": {"fog": paired(0.3, 0.1, 0.5),
+                                           "normal": paired(-0.02, -0.1, 0.1)}},
+              "vs_prior_mae": {"range_mae": {"per_weather": {"fog": paired(-15.0, -19.0, -11.0),
+                                                             "normal": paired(2.0, 0.5, 4.0)}},
+                               "azimuth_mae": {"per_weather": {
+                                   "fog": paired(-1.6, -7.1, 1.3),
+                                   "normal": paired(-0.5, -1.0, -0.01, edge=True)}}}}
+    lines = _weathers_versus_prior(scores, "95%")
+    fog = next(x for x in lines if x.startswith("| fog | 3 |"))
+    normal = next(x for x in lines if x.startswith("| normal | 2 |"))
+    assert fog.split(" | ")[2:] == ["+0.300 [+0.100, +0.500] better",
+                                    "-15.0 [-19.0, -11.0] better", "-1.6 [-7.1, +1.3] holds 0 |"]
+    assert "+2.0 [+0.5, +4.0] worse" in normal and "better (at the edge)" in normal
+    assert _weathers_versus_prior({}, "95%") == []
+
+
 def test_paired_difference_is_tighter_than_comparing_two_intervals():
-    from stages.captioning import metrics
+    from stages.captioning import bootstrap, metrics
 
     # Two predictors on the same 200 frames of 4 sequences: b finds what a finds, plus one more
     # object in every 4th frame. Per-frame noise is shared, so the paired interval of the F1
@@ -337,12 +417,12 @@ def test_paired_difference_is_tighter_than_comparing_two_intervals():
         return s
 
     a, b = stats(tp_a), stats(tp_b)
-    d = metrics.paired_difference(b, a, weather, seq, n_boot=500, seed=0)
+    d = bootstrap.paired_difference(b, a, weather, seq, n_boot=500, seed=0)
     f1 = [metrics.summarise(x)["f1"] for x in (a, b)]
     assert np.isclose(d["diff"], f1[1] - f1[0]) and d["diff"] > 0
     assert 0 < d["ci"][0] < d["diff"] < d["ci"][1] and d["p_better"] == 1.0
-    ci_a, ci_b = (metrics.bootstrap(x, weather, seq, 500, 0)["f1"] for x in (a, b))
+    ci_a, ci_b = (bootstrap.bootstrap(x, weather, seq, 500, 0)["f1"] for x in (a, b))
     assert ci_b[0] < ci_a[1]  # unpaired: the intervals overlap
     assert set(d["per_weather"]) == {"fog", "normal"}
-    same = metrics.paired_difference(a, a, weather, seq, n_boot=100, seed=0)
+    same = bootstrap.paired_difference(a, a, weather, seq, n_boot=100, seed=0)
     assert same["diff"] == 0 and same["ci"] == [0.0, 0.0] and same["p_better"] == 0.0

@@ -6,7 +6,7 @@ import random
 import numpy as np
 import pytest
 
-from stages.captioning import metrics, render
+from stages.captioning import bootstrap, metrics, render
 from stages.captioning.parse import ParsedObject as P
 from stages.captioning.parse import parse
 from stages.captioning.vocab import CLASS_WORDS
@@ -149,11 +149,11 @@ def test_groups_and_bootstrap():
     assert s["per_weather"]["fog"]["recall"] == pytest.approx(2 / 3)
     assert s["per_sequence"]["2"]["hallucination"] == pytest.approx(1 / 3)
     weather = ["fog"] * 3 + ["snow"] * 3
-    ci = metrics.bootstrap(stats, weather, seq, 400, seed=0)
+    ci = bootstrap.bootstrap(stats, weather, seq, 400, seed=0)
     lo, hi = ci["recall"]
     assert lo <= s["overall"]["recall"] <= hi and lo < hi
-    assert ci == metrics.bootstrap(stats, weather, seq, 400, seed=0)  # seeded: reproducible
-    every = metrics.bootstrap_all(stats, weather, seq, 400, seed=0)
+    assert ci == bootstrap.bootstrap(stats, weather, seq, 400, seed=0)  # seeded: reproducible
+    every = bootstrap.bootstrap_all(stats, weather, seq, 400, seed=0)
     assert every["overall"] == ci  # the same draws, summed over weathers
     assert every["resampling"]["unit"] == "sequence"
     assert every["resampling"]["sequences_per_weather"] == {"fog": 1, "snow": 1}
@@ -163,7 +163,7 @@ def test_groups_and_bootstrap():
     lo, hi = every["per_weather"]["snow"]["f1"]
     assert lo <= s["per_weather"]["snow"]["f1"] <= hi
     perfect = metrics.frame_stats(gt, gt)
-    assert metrics.bootstrap(perfect, weather, seq, 50, 0)["f1"] == [1.0, 1.0]
+    assert bootstrap.bootstrap(perfect, weather, seq, 50, 0)["f1"] == [1.0, 1.0]
 
 
 def _rows(tp, n_gt):
@@ -182,13 +182,13 @@ def test_sequence_bootstrap_resamples_sequences():
     seq = np.repeat([38, 203, 204], 10)
     weather = ["fog"] * 30
     stats = _rows(np.repeat([1, 0, 1], 10), np.ones(30))
-    within = metrics.stratum_replicates(stats, seq, 300, 0)
-    frames_only = metrics.intervals(sum(within.values()), 0.95)["recall"]
+    within = bootstrap.stratum_replicates(stats, seq, 300, 0)
+    frames_only = bootstrap.intervals(sum(within.values()), 0.95)["recall"]
     assert frames_only[0] == pytest.approx(frames_only[1])  # frames alone: no uncertainty
-    ci = metrics.bootstrap(stats, weather, seq, 300, 0)["recall"]
+    ci = bootstrap.bootstrap(stats, weather, seq, 300, 0)["recall"]
     assert ci[0] <= 1 / 3 + 1e-9 and ci[1] == 1.0  # sequences: all-bad to all-good routes
     # Every replicate is a multiset of whole sequences: recall is k/3 for k good draws.
-    reps = metrics.sequence_replicates(stats, weather, seq, 300, 0)["fog"]
+    reps = bootstrap.sequence_replicates(stats, weather, seq, 300, 0)["fog"]
     c = {name: i for i, name in enumerate(metrics.STATS)}
     assert np.allclose(reps[:, c["frames"]], 30)  # sizes kept
     assert set(np.round(reps[:, c["tp"]] / 10).astype(int)) <= {0, 1, 2, 3}
@@ -201,10 +201,10 @@ def test_sequence_bootstrap_stratifies_by_weather():
     seq = np.repeat([1, 2, 3], [10, 10, 5])
     weather = np.repeat(["normal", "normal", "fog"], [10, 10, 5])
     stats = _rows(np.repeat([1, 1, 0], [10, 10, 5]), np.ones(25))
-    reps = metrics.sequence_replicates(stats, weather, seq, 200, 1)
+    reps = bootstrap.sequence_replicates(stats, weather, seq, 200, 1)
     c = {name: i for i, name in enumerate(metrics.STATS)}
     assert np.allclose(reps["normal"][:, c["frames"]], 20)
     assert np.allclose(reps["fog"][:, c["frames"]], 5)
     assert np.allclose(reps["fog"][:, c["tp"]], 0) and np.allclose(reps["normal"][:, c["tp"]], 20)
     with pytest.raises(ValueError, match="two weathers"):
-        metrics.sequences_by_weather(["fog", "normal"], [1, 1])
+        bootstrap.sequences_by_weather(["fog", "normal"], [1, 1])

@@ -74,16 +74,24 @@ def side(ci: list | None, threshold: float = 0.0, above: bool = True) -> str:
     return INCONCLUSIVE
 
 
-def paired_part(test: str, d: dict, above: bool, note: str = "") -> Part:
-    """A part from a paired difference (`bootstrap.paired_difference`) judged against 0. A CI at
-    the edge (a bound's Monte-Carlo interval holds 0) decides nothing: which side of 0 the
-    bound fell on is the bootstrap draw's call (decision 0248)."""
-    verdict = side(d.get("ci"), 0.0, above)
-    if d.get("edge") and verdict != INCONCLUSIVE:
+def judged_part(test: str, value, ci: list | None, ci_mc: list | None,
+                threshold: float = 0.0, above: bool = True, note: str = "") -> Part:
+    """A part from a CI against `threshold` (`side`). A CI at the edge, one whose bound has a
+    Monte-Carlo interval (`ci_mc`, `bootstrap.percentile_mc_interval`) that holds the
+    threshold, decides nothing: which side the bound fell on is the draw's call (decision
+    0248)."""
+    verdict = side(ci, threshold, above)
+    if verdict != INCONCLUSIVE and ci_mc and any(
+            b is not None and b[0] <= threshold <= b[1] for b in ci_mc):
         verdict = INCONCLUSIVE
         note = "; ".join(filter(None, [note, "at the edge: a bound's Monte-Carlo interval "
-                                       "holds 0 (raise n_boot)"]))
-    return Part(test, d.get("diff"), d.get("ci"), verdict, note)
+                                       f"holds {threshold:g} (raise score.bootstrap)"]))
+    return Part(test, value, ci, verdict, note)
+
+
+def paired_part(test: str, d: dict, above: bool, note: str = "") -> Part:
+    """A part from a paired difference (`bootstrap.paired_difference`) judged against 0."""
+    return judged_part(test, d.get("diff"), d.get("ci"), d.get("ci_mc"), 0.0, above, note)
 
 
 def near_zero(ci: list | None, margin: float = NEAR_ZERO) -> str:
@@ -133,10 +141,13 @@ class Evidence:
         return paired_difference(x["stats"][ia], y["stats"][ib], x["weather"][ia],
                                  x["seq"][ia], self.n_boot, self.seed, self.level, metric)
 
-    def weather(self, name: str, w: str, metric: str) -> tuple[Any, Any]:
+    def weather(self, name: str, w: str, metric: str) -> tuple[Any, Any, Any]:
+        """(value, CI, the CI bounds' Monte-Carlo intervals) of `metric` in weather `w`."""
         s = self.scores.get(name) or {}
+        ci = s.get("ci") or {}
         return ((s.get("per_weather", {}).get(w) or {}).get(metric),
-                ((s.get("ci") or {}).get("per_weather", {}).get(w) or {}).get(metric))
+                (ci.get("per_weather", {}).get(w) or {}).get(metric),
+                (((ci.get("mc") or {}).get("per_weather") or {}).get(w) or {}).get(metric))
 
 
 def _missing(ev: Evidence, *names: str) -> list[Part]:
@@ -162,15 +173,14 @@ def c1(ev: Evidence) -> Claim:
     if c.parts:
         return c
     for w in ev.scores["5ch-json"].get("per_weather", {}):
-        v, ci = ev.weather("5ch-json", w, "f1")
-        c.parts.append(Part(f"5ch-json F1 in {w} >= {RADAR_FLOOR}", v, ci,
-                            side(ci, RADAR_FLOOR, True)))
+        c.parts.append(judged_part(f"5ch-json F1 in {w} >= {RADAR_FLOOR}",
+                                   *ev.weather("5ch-json", w, "f1"), RADAR_FLOOR, True))
     for w in HELD_OUT:
         c.parts.append(_diff_part(ev, "5ch-json", "camera", "f1", True,
                                   f"F1 5ch-json − camera in {w} > 0", weather=w))
-        v, ci = ev.weather("camera", w, "hallucination")
-        c.parts.append(Part(f"camera hallucination in {w} > {CAMERA_HALLUC}", v, ci,
-                            side(ci, CAMERA_HALLUC, True)))
+        c.parts.append(judged_part(f"camera hallucination in {w} > {CAMERA_HALLUC}",
+                                   *ev.weather("camera", w, "hallucination"), CAMERA_HALLUC,
+                                   True))
     return c
 
 

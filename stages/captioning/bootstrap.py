@@ -102,6 +102,16 @@ def intervals(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list
     return out
 
 
+def intervals_mc(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list | None]:
+    """`intervals`' bounds' Monte-Carlo intervals (`percentile_mc_interval`), per metric."""
+    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
+    out = {}
+    for name, values in metrics_from_sums(replicate_sums).items():
+        ok = values[np.isfinite(values)]
+        out[name] = [percentile_mc_interval(ok, v) for v in q] if ok.size else None
+    return out
+
+
 def bootstrap(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
               level: float = 0.95) -> dict[str, list[float | None]]:
     """Percentile CIs over all frames from the sequence-level bootstrap."""
@@ -123,7 +133,10 @@ def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: i
                           "replicates": n_boot, "description": RESAMPLING,
                           "sequences_per_weather": {w: len(s) for w, s in groups.items()}},
            "overall": intervals(total, level),
-           "per_weather": {w: intervals(r, level) for w, r in reps.items()}}
+           "per_weather": {w: intervals(r, level) for w, r in reps.items()},
+           # each bound's Monte-Carlo interval, for a claim that reads a CI against a threshold
+           "mc": {"overall": intervals_mc(total, level),
+                  "per_weather": {w: intervals_mc(r, level) for w, r in reps.items()}}}
     if per_sequence:
         frames = stratum_replicates(stats, seq, n_boot, seed + 1)
         out["per_sequence"] = {s: intervals(r, level) for s, r in frames.items()}
@@ -198,5 +211,6 @@ def paired_differences(stats: np.ndarray, other: np.ndarray, weather: Sequence, 
 
 
 __all__ = ["RESAMPLING", "bootstrap", "bootstrap_all", "columns", "stratum_replicates",
-           "sequence_replicates", "sequences_by_weather", "intervals", "paired_difference",
+           "sequence_replicates", "sequences_by_weather", "intervals", "intervals_mc",
+           "paired_difference",
            "paired_differences", "percentile_mc_interval"]

@@ -118,3 +118,23 @@ def test_c8_reads_the_heads_paired_differences():
     assert part.verdict == claims.INCONCLUSIVE and "at the edge" in part.note   # 0248
     none = claims.c8(claims.Evidence(scores={"5ch-json": {}}))
     assert none.verdict == claims.INCONCLUSIVE and "detect.enabled" in none.parts[0].note
+
+
+def test_a_threshold_inside_a_bounds_monte_carlo_interval_decides_nothing(tmp_path):
+    """C1 reads each weather's F1 CI against 0.44. When a bound's Monte-Carlo interval holds
+    0.44, the part is inconclusive whichever side the bound fell on (decision 0248)."""
+    seq, weather = _world()
+    n_gt = np.full(len(seq), 4)
+    tp = np.where(np.arange(len(seq)) % 5 < 3, 4, 0)       # F1 ≈ 0.75 in every weather
+    p, s = _frames(tmp_path, "radar", tp, n_gt, weather, seq)
+    pc, sc = _frames(tmp_path, "camera", tp, n_gt, weather, seq, halluc=np.full(len(seq), 40))
+    ev = claims.Evidence({"5ch-json": s, "camera": sc}, {"5ch-json": p, "camera": pc},
+                         n_boot=300)
+    fog = next(x for x in claims.c1(ev).parts if x.test == "5ch-json F1 in fog >= 0.44")
+    assert fog.verdict == claims.REPRODUCED and not fog.note
+    lo, hi = s["ci"]["per_weather"]["fog"]["f1"]
+    assert s["ci"]["mc"]["per_weather"]["fog"]["f1"][0][0] <= lo <= \
+        s["ci"]["mc"]["per_weather"]["fog"]["f1"][0][1]
+    s["ci"]["mc"]["per_weather"]["fog"]["f1"] = [[0.43, lo + 0.01], [hi - 0.01, hi + 0.01]]
+    fog = next(x for x in claims.c1(ev).parts if x.test == "5ch-json F1 in fog >= 0.44")
+    assert fog.verdict == claims.INCONCLUSIVE and "at the edge" in fog.note

@@ -257,7 +257,7 @@ def run(cfg: ScoreConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
     if "head" in scores:
         from stages.detection.scoring import report_section
 
-        report += report_section(scores["head"])
+        report += report_section(scores["head"], scores.get("sequences_per_weather"))
     write_text(out / "report.md", report)
     _figures(cfg, inputs, scores, frames, texts, gt, pred_objs, out)
     swap = scores.get("swap_test")

@@ -158,38 +158,48 @@ def _errors_versus_prior(paired: dict | None, pct: str) -> list[str]:
 def _weathers_versus_prior(scores: dict, pct: str) -> list[str]:
     """Per weather, model − prior by the same paired CIs: a claim about a weather (the held-out
     fog and light snow above all) is read here, not from the overall figures."""
-    paired = {"F1": scores.get("vs_prior") or {},
-              **{label: (scores.get("vs_prior_mae") or {}).get(key) or {}
-                 for label, key in (("Range MAE", "range_mae"), ("Azimuth MAE", "azimuth_mae"))}}
-    weathers = list((paired["F1"].get("per_weather") or {}))
+    mae = scores.get("vs_prior_mae") or {}
+    table = paired_weather_table(
+        [("F1 − prior", scores.get("vs_prior"), True, 3),
+         ("Range MAE − prior (m)", mae.get("range_mae"), False, 1),
+         ("Azimuth MAE − prior (°)", mae.get("azimuth_mae"), False, 1)],
+        scores.get("sequences_per_weather", {}))
+    if not table:
+        return []
+    return [f"Per weather, model − prior (paired {pct} CIs over the weather's sequences; F1: "
+            "above 0 is better, errors: below 0 is better):", "", *table, ""]
+
+
+def paired_weather_table(columns: list[tuple[str, dict | None, bool, int]],
+                         sequences: dict) -> list[str]:
+    """A markdown table of paired differences per weather: `columns` of (heading, a
+    `bootstrap.paired_difference` result, whether higher is better, digits). Each cell says
+    whether its CI lies on the better side of 0, the worse, or holds it, and marks a CI at the
+    edge of its Monte-Carlo error. [] without per-weather figures."""
+    weathers = list(((columns[0][1] or {}).get("per_weather") or {}))
     if not weathers:
         return []
-    n_seq = scores.get("sequences_per_weather", {})
-    lines = [f"Per weather, model − prior (paired {pct} CIs over the weather's sequences; F1: "
-             "above 0 is better, errors: below 0 is better):", "",
-             "| Weather | Sequences | F1 − prior | Range MAE − prior (m) | Azimuth MAE − prior (°) |",
-             "|---|---|---|---|---|"]
+    lines = ["| Weather | Sequences | " + " | ".join(c[0] for c in columns) + " |",
+             "|---|---|" + "---|" * len(columns)]
     for w in weathers:
         cells = []
-        for label, higher in (("F1", True), ("Range MAE", False), ("Azimuth MAE", False)):
-            d = (paired[label].get("per_weather") or {}).get(w) or {}
+        for _, paired, higher, digits in columns:
+            d = ((paired or {}).get("per_weather") or {}).get(w) or {}
             if d.get("diff") is None:
                 cells.append("—")
                 continue
-            digits = 3 if label == "F1" else 1
             lo, hi = d.get("ci") or (None, None)
             text = f"{d['diff']:+.{digits}f}"
             if lo is not None and hi is not None:
-                better = lo > 0 if higher else hi < 0
-                worse = hi < 0 if higher else lo > 0
+                better, worse = (lo > 0, hi < 0) if higher else (hi < 0, lo > 0)
                 text += (f" [{lo:+.{digits}f}, {hi:+.{digits}f}] "
                          + ("better" if better else "worse" if worse else "holds 0"))
                 if d.get("edge"):
                     text += " (at the edge)"
             cells.append(text)
-        lines.append(f"| {w} | {n_seq.get(w, '?')} | " + " | ".join(cells) + " |")
+        lines.append(f"| {w} | {sequences.get(w, '?')} | " + " | ".join(cells) + " |")
     return lines + ["", "\"at the edge\": a bound's Monte-Carlo interval holds 0, so more "
-                    "replicates may move it across 0 (decision 0248).", ""]
+                    "replicates may move it across 0 (decision 0248)."]
 
 
 def _swap_section(swap: dict | None) -> list[str]:

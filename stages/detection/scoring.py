@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.captioning import bootstrap, metrics, parse
 from stages.captioning.metrics import NEAR_AZIMUTH_DEG, NEAR_RANGE_M
-from stages.captioning.report import edge_note
+from stages.captioning.report import edge_note, paired_weather_table
 from stages.captioning.table1 import fmt
 from stages.common.jsonl import InputError, read_jsonl
 
@@ -114,8 +114,9 @@ def _f(v, digits=3) -> str:
     return fmt(v, digits)
 
 
-def report_section(head: dict) -> str:
-    """Markdown for report.md: the head's caption metrics, paired differences and BEV AP."""
+def report_section(head: dict, sequences: Mapping[str, int] | None = None) -> str:
+    """Markdown for report.md: the head's caption metrics, paired differences (overall and per
+    weather; `sequences`: each weather's sequence count) and BEV AP."""
     o = head["overall"]
     lines = ["", "## Detection head (`detect`)", "",
              f"The set-prediction head's JSON captions on the same {o['n_frames']} frames: "
@@ -138,6 +139,16 @@ def report_section(head: dict) -> str:
                          f"(paired {int(d['level'] * 100)} % CI {_f(d['ci'][0])} to "
                          f"{_f(d['ci'][1])}; P(head higher) {_f(d['p_better'], 2)})"
                          f"{edge_note(d)}")
+    model_mae = head.get("vs_model_mae") or {}
+    table = paired_weather_table(
+        [("F1 − prior", head.get("vs_prior"), True, 3),
+         ("F1 − captioner", head.get("vs_model"), True, 3),
+         ("Range MAE − captioner (m)", model_mae.get("range_mae"), False, 2),
+         ("Azimuth MAE − captioner (°)", model_mae.get("azimuth_mae"), False, 2)],
+        sequences or {})
+    if table:
+        lines += ["", "Per weather, the head − the prior and − the captioner (paired CIs over the "
+                  "weather's sequences):", "", *table]
     ap = head["bev_ap"]
     names = [k for k in ap["overall"]]
     lines += ["", f"BEV AP (R{ap['recall_points']}, rotated boxes) over {ap['region']['name']}; "

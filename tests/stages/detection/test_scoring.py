@@ -50,6 +50,9 @@ def test_head_scores_beside_the_captioner(tmp_path):
     assert head["counting"]["count_rmse"] == 0.0
     assert head["model_counting"]["count_rmse"] == pytest.approx(1.0)
     assert "no boxes or confidences" in report_section(head)
+    section = report_section(head, {"fog": 1, "rain": 1})
+    fog = next(x for x in section.splitlines() if x.startswith("| fog | 1 |"))
+    assert fog.split(" | ")[3].endswith("better")                 # F1 − captioner, per weather
 
     # The table: a 5ch-head column from 5ch-json's score, and the utilisation-gap rows.
     vlm_scores = {"format": "json", "overall": {"f1": 0.3, "range_mae": 12.0,

@@ -19,6 +19,8 @@ from typing import Any
 
 from stages.captioning.table1 import ci_text
 
+from . import framestats
+
 REPRODUCED, CONTRADICTED, INCONCLUSIVE = "reproduced", "contradicted", "inconclusive"
 HELD_OUT = ("fog", "lightsnow")
 RADAR_FLOOR = 0.44      # C1: the paper's radar F1 in its worst condition
@@ -82,7 +84,7 @@ def judged_part(test: str, value, ci: list | None, ci_mc: list | None,
     0248)."""
     verdict = side(ci, threshold, above)
     if verdict != INCONCLUSIVE and ci_mc and any(
-            b is not None and b[0] <= threshold <= b[1] for b in ci_mc):
+            b is not None and b[0] <= threshold <= b[1] and b[0] < b[1] for b in ci_mc):
         verdict = INCONCLUSIVE
         note = "; ".join(filter(None, [note, "at the edge: a bound's Monte-Carlo interval "
                                        f"holds {threshold:g} (raise score.bootstrap)"]))
@@ -118,28 +120,19 @@ class Evidence:
 
     def _load(self, name: str):
         if name not in self._loaded:
-            import numpy as np
-
-            with np.load(self.frame_stats[name]) as z:
-                self._loaded[name] = {k: z[k] for k in z.files}
+            self._loaded[name] = framestats.load(self.frame_stats[name])
         return self._loaded[name]
 
     def paired(self, a: str, b: str, metric: str) -> dict | None:
         """metric(a) − metric(b) on the frames both scored: {"diff", "ci", "per_weather"}."""
-        import numpy as np
-
         from stages.captioning.bootstrap import paired_difference
 
         if a not in self.frame_stats or b not in self.frame_stats:
             return None
-        x, y = self._load(a), self._load(b)
-        index = {f: i for i, f in enumerate(y["frame_id"].tolist())}
-        rows = [(i, index[f]) for i, f in enumerate(x["frame_id"].tolist()) if f in index]
-        if not rows:
+        rows = framestats.paired(self._load(a), self._load(b))
+        if rows is None:
             return None
-        ia, ib = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
-        return paired_difference(x["stats"][ia], y["stats"][ib], x["weather"][ia],
-                                 x["seq"][ia], self.n_boot, self.seed, self.level, metric)
+        return paired_difference(*rows, self.n_boot, self.seed, self.level, metric)
 
     def weather(self, name: str, w: str, metric: str) -> tuple[Any, Any, Any]:
         """(value, CI, the CI bounds' Monte-Carlo intervals) of `metric` in weather `w`."""

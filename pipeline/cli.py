@@ -376,6 +376,45 @@ def table(
 
 @app.command()
 @_errors
+def compare(
+    variant: Annotated[list[str], typer.Option(
+        "--variant", help="NAME:key=value,key=value, at least twice: the first is the base, "
+                          "every later arm is compared with it (arm − base).")],
+    model: Annotated[str, typer.Option(
+        "--model", help="captioner (the score's captions) or head (the detection head's "
+                        "captions, detect.enabled=true).")] = "captioner",
+    seeds: Annotated[Optional[str], typer.Option(
+        "--seeds", help="key.path=v1,v2,…: run every arm at each value and pair arm and base "
+                        "seed by seed, e.g. --seeds finetune.seed=0,1,2.")] = None,
+    run_: Annotated[bool, typer.Option("--run", help="Compute missing arms through `score` "
+                                                     "first.")] = False,
+    config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Is one configuration better than another on the same frames? Paired sequence-level
+    bootstrap CIs of arm − base (F1, range / azimuth MAE, hallucination), overall and per
+    weather, on val unless -s score.split=test (then labelled report-only: val decides)."""
+    from .compare import Seeds, render, run, split_of
+    from .table import TableRequest, parse_variant
+
+    arms = [parse_variant(v) for v in variant]
+    sets, _ = split_of(set_ or [], arms)
+    req = TableRequest(config=config, sets=sets, store=_store(store),
+                       echo=lambda line: print(line, file=sys.stderr, flush=True))
+    result, rounds = run(req, arms, model=model, run=run_,
+                         seeds=Seeds.parse(seeds) if seeds else None)
+    if result is None:
+        for r in (r for rnd in rounds for r in rnd if r.scores is None):
+            what = f"failed ({r.error.splitlines()[0]})" if r.error else "missing; compute it with"
+            print(f"arm {r.variant.name} {what}: {req.run_command(r.variant)}", file=sys.stderr)
+        if not run_:
+            print("or run `pipeline compare --run` (same options)", file=sys.stderr)
+        raise typer.Exit(1)
+    print(json.dumps(result) if json_ else render(result))
+
+
+@app.command()
+@_errors
 def sweep(
     weather: Annotated[str, typer.Option(
         "--weather", help="The weather swept: fog (levels = visibility in metres, lower is "

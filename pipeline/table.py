@@ -110,6 +110,7 @@ class VariantResult:
     scores: dict[str, Any] | None = None  # its scores.json, if computed
     error: str | None = None            # why it could not be computed (with --run)
     frame_stats: Path | None = None     # its per-frame counts (paired comparisons, claims)
+    head_frame_stats: Path | None = None  # the same for its head's captions, if scored
     align: dict[str, Any] | None = None   # its align artifact's metrics (linear probes)
 
     @property
@@ -179,8 +180,9 @@ def collect(req: TableRequest, variants: Sequence[Variant], *, run: bool = False
         if req.store.has("score", res.key):
             art = req.store.load("score", res.key)
             res.scores = json.loads(art.file("scores.json").read_text(encoding="utf-8"))
-            stats = art.file("frame_stats.npz")
+            stats, head = art.file("frame_stats.npz"), art.file("head_frame_stats.npz")
             res.frame_stats = stats if stats.is_file() else None
+            res.head_frame_stats = head if head.is_file() else None
         if "align" in plans and req.store.has("align", plans["align"].key):
             res.align = req.store.load("align", plans["align"].key).outputs.get("metrics")
     return results

@@ -236,8 +236,10 @@ def run(cfg: ScoreConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
     scores["split"] = cfg.split
     scores["ignored_lines"] = {"other_split": read.other_split, "unknown": read.unknown}
     scores["prior_definition"] = prior.as_json()
+    head_stats = None
     if "detect_predict" in inputs:  # the set-prediction head on the same frames (issue 13)
-        scores["head"] = _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art)
+        scores["head"], head_stats = _head(cfg, inputs, captions, frames, texts, fmt, top_k,
+                                           cap_art)
     if decode is not None:
         swap = _swap_test(decode, texts, gt, frames, stats, fmt, top_k, cfg)
         if swap:
@@ -250,6 +252,8 @@ def run(cfg: ScoreConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
 
     write_json(out / "scores.json", scores)
     write_frame_stats(out / FRAME_STATS, frames, stats)
+    if head_stats is not None:
+        write_frame_stats(out / HEAD_FRAME_STATS, frames, head_stats)
     # Named portably (docs/store.md §1.4): the decode artifact by key, a given file by name.
     source = (Path(cfg.predictions).name if cfg.predictions
               else f"decode/{decode.key[:12]}/predictions.jsonl")
@@ -272,9 +276,9 @@ def run(cfg: ScoreConfig, inputs: Inputs, out: Path, scratch: Path) -> dict:
             "head": _without_count(scores["head"]["overall"]) if "head" in scores else None}
 
 
-def _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art) -> dict:
-    """scores.json's `head`: caption metrics, paired differences and BEV AP of the head's
-    predictions (`detect_predict`)."""
+def _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art) -> tuple[dict, object]:
+    """scores.json's `head` (caption metrics, paired differences and BEV AP of the head's
+    predictions, `detect_predict`) and the head's per-frame stats."""
     from stages.common.frames import read_frames
     from stages.detection.scoring import score_head
 
@@ -288,14 +292,14 @@ def _head(cfg, inputs, captions, frames, texts, fmt, top_k, cap_art) -> dict:
                       prior_json, top_k, cfg.bootstrap, cfg.seed, cfg.ci_level)
 
 
-
-
 FRAME_STATS = "frame_stats.npz"  # per-frame metric counts: paired comparisons across variants
+HEAD_FRAME_STATS = "head_frame_stats.npz"  # the same for the head's captions (`pipeline compare`)
 
 
 def write_frame_stats(path: Path, frames: list[dict], stats) -> None:
     """frame_id, seq, weather and the metrics.STATS counts of every scored frame, so `pipeline
-    table` can compare two configurations on the same frames with a paired bootstrap."""
+    table` and `pipeline compare` can compare two configurations on the same frames with a
+    paired bootstrap."""
     import numpy as np
 
     from stages.captioning.metrics import STATS

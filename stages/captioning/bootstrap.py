@@ -172,7 +172,8 @@ def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, s
     other's figure is an estimate too). Overall and per weather: {"diff", "ci", "p_better",
     "ci_mc", "edge"}: p_better = the share of replicates in which `stats` scores higher;
     ci_mc = each bound's Monte-Carlo interval (`percentile_mc_interval`); edge = one of them
-    holds 0, so whether the CI excludes 0 is not settled by this many replicates."""
+    holds 0 without being the single point 0, so whether the CI excludes 0 is not settled by
+    this many replicates (a bound on an atom at 0, two models that agree, cannot move off it)."""
     return paired_differences(stats, other, weather, seq, n_boot, seed, level, (metric,))[metric]
 
 
@@ -201,7 +202,7 @@ def paired_differences(stats: np.ndarray, other: np.ndarray, weather: Sequence, 
         ci_mc = [percentile_mc_interval(d, v) for v in q]
         return {"diff": _clean(point), "ci": [float(v) for v in np.percentile(d, q)],
                 "p_better": float((d > 0).mean()),
-                "ci_mc": ci_mc, "edge": any(lo <= 0 <= hi for lo, hi in ci_mc)}
+                "ci_mc": ci_mc, "edge": any(lo <= 0 <= hi and lo < hi for lo, hi in ci_mc)}
 
     total = sum(reps.values(), np.zeros((n_boot, 2 * width)))
     every = np.ones(len(labels), bool)

@@ -65,9 +65,10 @@ def counting(frames: Sequence[dict], parsed: Sequence, top_k: int) -> dict:
 def score_head(detect_dir: Path, probes: Mapping[str, object], captions: list[dict],
                frames: list[dict], objects: dict, model_texts: Sequence[str] | None,
                model_fmt: str, prior_text_json: str, top_k: int, n_boot: int, seed: int,
-               level: float) -> dict:
+               level: float) -> tuple[dict, np.ndarray]:
     """scores.json's `head` section for the frames `frames` (captions.jsonl rows, the frames the
-    captioner was scored on); `objects` = frame_id -> ingest's GT objects (boxes)."""
+    captioner was scored on), and the head's per-frame STATS rows on them (`pipeline compare`
+    pairs two heads by them); `objects` = frame_id -> ingest's GT objects (boxes)."""
     from stages.detection import metrics as det_metrics
 
     by_id = {c["frame_id"]: c for c in captions}
@@ -107,7 +108,7 @@ def score_head(detect_dir: Path, probes: Mapping[str, object], captions: list[di
     out["bev_ap"] = det_metrics.evaluate(
         [objects[f["frame_id"]] for f in frames], [boxes[f["frame_id"]] for f in frames],
         weather, seq, n_boot=min(n_boot, 500), seed=seed, level=level)
-    return out
+    return out, head_stats
 
 
 def _f(v, digits=3) -> str:

@@ -64,3 +64,28 @@ def fx(tmp_path: Path) -> FxProject:
                PIPELINE_STORE=str(store), PIPELINE_PROGRESS="0", PYTHONDONTWRITEBYTECODE="1",
                OMP_NUM_THREADS="1")
     return FxProject(root, store, env)
+
+
+@pytest.fixture
+def variant_request(tmp_path: Path, monkeypatch):
+    """make(package, files): a TableRequest over a stage table written from `files` (module
+    name -> source) as the package `package`, with a fresh store; `pipeline table` and
+    `pipeline compare` tests run variants of it in-process."""
+    import textwrap
+
+    from artifacts.store import Store
+    from pipeline.registry import load_table
+    from pipeline.table import TableRequest
+
+    def make(package: str, files: dict[str, str]) -> TableRequest:
+        pkg = tmp_path / "code" / package
+        pkg.mkdir(parents=True)
+        for name, text in files.items():
+            (pkg / name).write_text(textwrap.dedent(text).lstrip())
+        monkeypatch.syspath_prepend(str(tmp_path / "code"))
+        monkeypatch.setenv("PIPELINE_STAGES", f"{package}:TABLE")
+        monkeypatch.setenv("PIPELINE_PROGRESS", "0")
+        return TableRequest(store=Store(tmp_path / "store"),
+                            table=load_table(f"{package}:TABLE"))
+
+    return make

@@ -3,7 +3,6 @@ artifacts, missing variants are named with their command, the table bolds the be
 from __future__ import annotations
 
 import json
-import textwrap
 
 import pytest
 
@@ -76,20 +75,10 @@ FIXTURE = {
 
 
 @pytest.fixture
-def req(tmp_path, monkeypatch):
-    from artifacts.store import Store
-    from pipeline.registry import load_table
-
-    pkg = tmp_path / "code" / "tablefx"
-    pkg.mkdir(parents=True)
-    for name, text in FIXTURE.items():
-        (pkg / name).write_text(textwrap.dedent(text).lstrip())
-    monkeypatch.syspath_prepend(str(tmp_path / "code"))
-    monkeypatch.setenv("PIPELINE_STAGES", "tablefx:TABLE")
-    monkeypatch.setenv("PIPELINE_PROGRESS", "0")
+def req(variant_request):
     lines: list[str] = []
-    r = TableRequest(store=Store(tmp_path / "store"), table=load_table("tablefx:TABLE"),
-                     echo=lines.append)
+    r = variant_request("tablefx", FIXTURE)
+    r.echo = lines.append
     r.lines = lines  # type: ignore[attr-defined]
     return r
 

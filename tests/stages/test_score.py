@@ -361,7 +361,7 @@ def test_a_paired_ci_at_the_edge_says_so():
         for block in (d, *d["per_weather"].values()):
             (a0, a1), (b0, b1) = block["ci_mc"]
             assert a0 <= block["ci"][0] <= a1 and b0 <= block["ci"][1] <= b1
-            assert block["edge"] == (a0 <= 0 <= a1 or b0 <= 0 <= b1)
+            assert block["edge"] == ((a0 <= 0 <= a1 and a0 < a1) or (b0 <= 0 <= b1 and b0 < b1))
             seen.append(block["edge"])
     assert any(seen) and not all(seen)      # the sweep crosses the edge: both cases occur
 
@@ -426,3 +426,4 @@ def test_paired_difference_is_tighter_than_comparing_two_intervals():
     assert set(d["per_weather"]) == {"fog", "normal"}
     same = bootstrap.paired_difference(a, a, weather, seq, n_boot=100, seed=0)
     assert same["diff"] == 0 and same["ci"] == [0.0, 0.0] and same["p_better"] == 0.0
+    assert same["edge"] is False           # an atom at 0: more replicates cannot move it

@@ -38,8 +38,9 @@ def test_head_scores_beside_the_captioner(tmp_path):
         json.dumps({"frame_id": fid, "boxes": [dict(o, score=0.9) for o in ob]}) + "\n"
         for fid, ob in objs.items()))
     vlm = ['{"count":1,"objects":[{"class":"sedan","azimuth_deg":0,"range_m":50}]}'] * 8
-    head = score_head(det_dir, {"probe_count_rmse": 1.5}, frames, frames, objs, vlm, "json",
-                      '{"count":0,"objects":[]}', 4, 200, 0, 0.95)
+    head, head_stats = score_head(det_dir, {"probe_count_rmse": 1.5}, frames, frames, objs, vlm,
+                                  "json", '{"count":0,"objects":[]}', 4, 200, 0, 0.95)
+    assert head_stats.shape[0] == len(frames)
     assert head["overall"]["f1"] == pytest.approx(1.0)
     assert head["overall"]["range_mae"] == pytest.approx(0.0, abs=0.5)   # half-up rounding
     assert head["vs_model"]["diff"] > 0 and head["vs_model"]["ci"][0] > 0

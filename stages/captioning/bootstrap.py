@@ -3,8 +3,9 @@ are from settled.
 
 CIs resample *sequences* (stratified by weather), then frames within them: frames of one route
 are not independent draws of a weather (decision 0110). A replicate is a sum of per-frame `STATS`
-rows, so every metric of every replicate is one matrix product. Only `score` (and `pipeline
-table`'s claims) read this module, so an edit here re-keys no training stage (decision 0248).
+rows, so every metric of every replicate is one matrix product. Of the stages only `score`
+reads this module (the CLI's table claims, compare and sweep do too), so an edit here re-keys
+no training stage (decision 0248).
 """
 from __future__ import annotations
 

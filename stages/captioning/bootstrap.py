@@ -144,9 +144,10 @@ def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: i
     return out
 
 
-def columns(replicates: dict[str, np.ndarray], part: slice) -> dict[str, np.ndarray]:
-    """The replicate sums of some of the stats' columns: one resampling of [stats, other]
-    serves `bootstrap_all` of each and their `paired_differences`."""
+def columns(replicates: dict[str, np.ndarray], part) -> dict[str, np.ndarray]:
+    """The replicate sums of some of the stats' columns (`part`: a slice or column indices):
+    one resampling of [stats, other, …] serves `bootstrap_all` of each and their
+    `paired_differences`."""
     return {w: r[:, part] for w, r in replicates.items()}
 
 
@@ -166,7 +167,8 @@ def percentile_mc_interval(values: np.ndarray, q: float, z: float = 1.96) -> lis
 
 def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, seq: Sequence,
                       n_boot: int, seed: int, level: float = 0.95,
-                      metric: str = "f1") -> dict:
+                      metric: str = "f1", replicates: dict[str, np.ndarray] | None = None
+                      ) -> dict:
     """`metric`(stats) − `metric`(other) on the same frames, with a *paired* sequence-level
     bootstrap: every replicate resamples one set of sequences and frames (`sequence_replicates`)
     for both, so the interval is of the difference itself, not two intervals compared (the
@@ -175,7 +177,8 @@ def paired_difference(stats: np.ndarray, other: np.ndarray, weather: Sequence, s
     ci_mc = each bound's Monte-Carlo interval (`percentile_mc_interval`); edge = one of them
     holds 0 without being the single point 0, so whether the CI excludes 0 is not settled by
     this many replicates (a bound on an atom at 0, two models that agree, cannot move off it)."""
-    return paired_differences(stats, other, weather, seq, n_boot, seed, level, (metric,))[metric]
+    return paired_differences(stats, other, weather, seq, n_boot, seed, level, (metric,),
+                              replicates)[metric]
 
 
 def paired_differences(stats: np.ndarray, other: np.ndarray, weather: Sequence, seq: Sequence,

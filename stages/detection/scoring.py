@@ -95,14 +95,24 @@ def score_head(detect_dir: Path, probes: Mapping[str, object], captions: list[di
         model_stats, model_parsed = _stats(frames, model_texts, model_fmt, top_k)
         out["model_counting"] = counting(frames, model_parsed, top_k)
     if n_boot:
-        out["ci"] = {"level": level, **bootstrap.bootstrap_all(head_stats, weather, seq, n_boot,
-                                                               seed, level)}
-        out["vs_prior"] = bootstrap.paired_difference(head_stats, prior_stats, weather, seq,
-                                                      n_boot, seed, level)
+        # One resampling of [head, prior, captioner] serves the head's CIs and every paired
+        # difference: the draws each would make alone with this seed.
+        w = head_stats.shape[1]
+        parts = [head_stats, prior_stats] + ([model_stats] if model_texts is not None else [])
+        every = bootstrap.sequence_replicates(np.concatenate(parts, axis=1), weather, seq,
+                                              n_boot, seed)
+        out["ci"] = {"level": level, **bootstrap.bootstrap_all(
+            head_stats, weather, seq, n_boot, seed, level,
+            replicates=bootstrap.columns(every, np.r_[0:w]))}
+        out["vs_prior"] = bootstrap.paired_difference(
+            head_stats, prior_stats, weather, seq, n_boot, seed, level,
+            replicates=bootstrap.columns(every, np.r_[0:2 * w]))
         if model_texts is not None:
             # the tokenisation question: F1 and range / azimuth error, head − captioner
-            paired = bootstrap.paired_differences(head_stats, model_stats, weather, seq, n_boot,
-                                                  seed, level, ("f1", "range_mae", "azimuth_mae"))
+            paired = bootstrap.paired_differences(
+                head_stats, model_stats, weather, seq, n_boot, seed, level,
+                ("f1", "range_mae", "azimuth_mae"),
+                replicates=bootstrap.columns(every, np.r_[0:w, 2 * w:3 * w]))
             out["vs_model"] = paired.pop("f1")
             out["vs_model_mae"] = paired
     out["bev_ap"] = det_metrics.evaluate(

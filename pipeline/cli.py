@@ -394,15 +394,15 @@ def compare(
     """Is one configuration better than another on the same frames? Paired sequence-level
     bootstrap CIs of arm − base (F1, range / azimuth MAE, hallucination), overall and per
     weather, on val unless -s score.split=test (then labelled report-only: val decides)."""
-    from .compare import Seeds, render, run, split_of
+    from .compare import Seeds, compare_arms, render, split_of
     from .table import TableRequest, parse_variant
 
     arms = [parse_variant(v) for v in variant]
     sets, _ = split_of(set_ or [], arms)
     req = TableRequest(config=config, sets=sets, store=_store(store),
                        echo=lambda line: print(line, file=sys.stderr, flush=True))
-    result, rounds = run(req, arms, model=model, run=run_,
-                         seeds=Seeds.parse(seeds) if seeds else None)
+    result, rounds = compare_arms(req, arms, model=model, run=run_,
+                                  seeds=Seeds.parse(seeds) if seeds else None)
     if result is None:
         for r in (r for rnd in rounds for r in rnd if r.scores is None):
             what = f"failed ({r.error.splitlines()[0]})" if r.error else "missing; compute it with"

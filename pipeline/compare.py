@@ -178,8 +178,8 @@ def render(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(req: TableRequest, arms: Sequence[Variant], *, model: str = "captioner",
-        seeds: Seeds | None = None, run: bool = False) -> tuple[dict | None, list]:
+def compare_arms(req: TableRequest, arms: Sequence[Variant], *, model: str = "captioner",
+                 seeds: Seeds | None = None, run: bool = False) -> tuple[dict | None, list]:
     """Collect (with `run`: compute) every arm at every seed, then compare. Returns the
     comparison (None when an arm is missing or failed) and every round's results."""
     from .table import collect

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from pipeline.compare import Seeds, compare, expand, render, run, split_of
+from pipeline.compare import Seeds, compare, compare_arms, expand, render, split_of
 from pipeline.errors import PipelineError
 from pipeline.table import Variant
 
@@ -101,9 +101,9 @@ def test_val_is_the_default_split_and_an_arm_may_not_choose_its_own():
 
 def test_arm_minus_base_by_the_paired_bootstrap(req):
     req.sets = split_of([], ARMS)[0]
-    missing, rounds = run(req, ARMS)
+    missing, rounds = compare_arms(req, ARMS)
     assert missing is None and all(r.scores is None for r in rounds[0])
-    result, _ = run(req, ARMS, run=True)
+    result, _ = compare_arms(req, ARMS, run=True)
     assert result["split"] == "val" and result["replicates"] == 500
     more, same = result["rows"]
     f1 = more["differences"]["f1"]
@@ -128,8 +128,8 @@ def _rounds(req, arms):
 
 def test_seed_by_seed_with_the_mean_and_a_test_comparison_is_labelled(req):
     req.sets = ["score.split=test", "score.head=true"]
-    result, _ = run(req, ARMS[:2], seeds=Seeds.parse("captions.seed=0,1,2"), run=True,
-                    model="head")
+    result, _ = compare_arms(req, ARMS[:2], seeds=Seeds.parse("captions.seed=0,1,2"),
+                             run=True, model="head")
     assert [r["arm"] for r in result["rows"]] == ["more@0", "more@1", "more@2"]
     assert [r["base"] for r in result["rows"]] == ["base@0", "base@1", "base@2"]
     (mean,) = result["means"]

@@ -347,12 +347,10 @@ def table(
 ) -> None:
     """The paper's Table I: each variant's score (base config + its overrides) side by side,
     with the prior baseline, and per-weather bars. Exit 1 if any variant is missing or failed."""
-    from .table import PAPER_VARIANTS, TableRequest, collect, parse_variant, write
+    from .table import PAPER_VARIANTS, TableRequest, check_distinct, collect, parse_variant, write
 
     variants = [parse_variant(v) for v in variant] if variant else list(PAPER_VARIANTS)
-    names = [v.name for v in variants]
-    if len(set(names)) != len(names):
-        raise PipelineError(f"--variant: names must be distinct, got {', '.join(names)}")
+    check_distinct(variants)
     req = TableRequest(config=config, sets=set_ or [], store=_store(store),
                        echo=lambda line: print(line, file=sys.stderr, flush=True))
     results = collect(req, variants, run=run_)

@@ -120,21 +120,10 @@ def _means(rows: list[dict], n_rounds: int) -> list[dict]:
     return out
 
 
-def _cell(d: dict, higher: bool, digits: int) -> str:
-    if d.get("diff") is None:
-        return "—"
-    text = f"{d['diff']:+.{digits}f}"
-    lo, hi = d.get("ci") or (None, None)
-    if lo is None or hi is None:
-        return text
-    better, worse = (lo > 0, hi < 0) if higher else (hi < 0, lo > 0)
-    text += (f" [{lo:+.{digits}f}, {hi:+.{digits}f}] "
-             + ("better" if better else "worse" if worse else "holds 0"))
-    return text + (" (at the edge)" if d.get("edge") else "")
-
-
 def render(result: dict[str, Any]) -> str:
     """The comparison as markdown: one row per arm (and seed), then per weather."""
+    from stages.captioning.report import paired_cell
+
     pct = f"{result['level'] * 100:g}%"
     split = result["split"]
     lines = [f"# arm − base on **{split}** ({result['model']}; paired {pct} CIs, "
@@ -147,7 +136,8 @@ def render(result: dict[str, Any]) -> str:
     lines += ["| arm | base | frames | sequences | " + " | ".join(heads) + " |",
               "|---|---|---|---|" + "---|" * len(heads)]
     for r in result["rows"]:
-        cells = [_cell(r["differences"][m], higher, digits) for m, _, higher, digits in METRICS]
+        cells = [paired_cell(r["differences"][m], higher, digits)
+                 for m, _, higher, digits in METRICS]
         lines.append(f"| {r['arm']} | {r['base']} | {r['n_frames']} | {r['n_sequences']} | "
                      + " | ".join(cells) + " |")
     for mean in result["means"]:
@@ -167,7 +157,8 @@ def render(result: dict[str, Any]) -> str:
                   "| weather | sequences | " + " | ".join(heads) + " |",
                   "|---|---|" + "---|" * len(heads)]
         for w in weathers:
-            cells = [_cell(r["differences"][m]["per_weather"].get(w) or {}, higher, digits)
+            cells = [paired_cell(r["differences"][m]["per_weather"].get(w) or {}, higher,
+                                 digits)
                      for m, _, higher, digits in METRICS]
             lines.append(f"| {w} | {n_seq.get(w, '?')} | " + " | ".join(cells) + " |")
         few = [w for w in weathers if n_seq.get(w, 0) < 3]
@@ -182,13 +173,11 @@ def compare_arms(req: TableRequest, arms: Sequence[Variant], *, model: str = "ca
                  seeds: Seeds | None = None, run: bool = False) -> tuple[dict | None, list]:
     """Collect (with `run`: compute) every arm at every seed, then compare. Returns the
     comparison (None when an arm is missing or failed) and every round's results."""
-    from .table import collect
+    from .table import check_distinct, collect
 
     if len(arms) < 2:
         raise PipelineError("compare needs two arms at least: --variant base:… --variant arm:…")
-    names = [a.name for a in arms]
-    if len(set(names)) != len(names):
-        raise PipelineError(f"--variant: names must be distinct, got {', '.join(names)}")
+    check_distinct(arms)
     rounds = [collect(req, rnd, run=run) for rnd in expand(arms, seeds)]
     if any(r.scores is None for rnd in rounds for r in rnd):
         return None, rounds

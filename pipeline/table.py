@@ -89,6 +89,13 @@ def split_overrides(text: str) -> list[str]:
     return [i.strip() for i in items if i.strip()]
 
 
+def check_distinct(variants: Sequence[Variant]) -> None:
+    """Variants are told apart by name (columns, arms): two of one name are refused."""
+    names = [v.name for v in variants]
+    if len(set(names)) != len(names):
+        raise PipelineError(f"--variant: names must be distinct, got {', '.join(names)}")
+
+
 def parse_variant(text: str) -> Variant:
     """`NAME:key=value,key=value` (or `NAME:` for the base config itself) -> Variant."""
     name, sep, rest = text.partition(":")

@@ -95,22 +95,20 @@ def sequence_replicates(stats: np.ndarray, weather: Sequence, seq: Sequence, n_b
 
 def intervals(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list[float | None]]:
     """Percentile intervals of every metric over replicate sums (n_boot × len(STATS))."""
-    q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
-    out = {}
-    for name, values in metrics_from_sums(replicate_sums).items():
-        ok = values[np.isfinite(values)]
-        out[name] = [float(v) for v in np.percentile(ok, q)] if ok.size else [None, None]
-    return out
+    return _bounds(replicate_sums, level, mc=False)[0]
 
 
-def intervals_mc(replicate_sums: np.ndarray, level: float = 0.95) -> dict[str, list | None]:
-    """`intervals`' bounds' Monte-Carlo intervals (`percentile_mc_interval`), per metric."""
+def _bounds(replicate_sums: np.ndarray, level: float, mc: bool = True) -> tuple[dict, dict]:
+    """(`intervals`, and with `mc` each bound's Monte-Carlo interval per metric:
+    `percentile_mc_interval`), from one pass over the replicates' metrics."""
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
-    out = {}
+    ci, mc_of = {}, {}
     for name, values in metrics_from_sums(replicate_sums).items():
         ok = values[np.isfinite(values)]
-        out[name] = [percentile_mc_interval(ok, v) for v in q] if ok.size else None
-    return out
+        ci[name] = [float(v) for v in np.percentile(ok, q)] if ok.size else [None, None]
+        if mc:
+            mc_of[name] = [percentile_mc_interval(ok, v) for v in q] if ok.size else None
+    return ci, mc_of
 
 
 def bootstrap(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: int, seed: int,
@@ -130,14 +128,13 @@ def bootstrap_all(stats: np.ndarray, weather: Sequence, seq: Sequence, n_boot: i
     reps = replicates or sequence_replicates(stats, weather, seq, n_boot, seed)
     total = sum(reps.values(), np.zeros((n_boot, stats.shape[1])))
     groups = sequences_by_weather(weather, seq)
+    overall, weathers = _bounds(total, level), {w: _bounds(r, level) for w, r in reps.items()}
     out = {"resampling": {"unit": "sequence", "strata": "weather", "within": "frames",
                           "replicates": n_boot, "description": RESAMPLING,
                           "sequences_per_weather": {w: len(s) for w, s in groups.items()}},
-           "overall": intervals(total, level),
-           "per_weather": {w: intervals(r, level) for w, r in reps.items()},
+           "overall": overall[0], "per_weather": {w: b[0] for w, b in weathers.items()},
            # each bound's Monte-Carlo interval, for a claim that reads a CI against a threshold
-           "mc": {"overall": intervals_mc(total, level),
-                  "per_weather": {w: intervals_mc(r, level) for w, r in reps.items()}}}
+           "mc": {"overall": overall[1], "per_weather": {w: b[1] for w, b in weathers.items()}}}
     if per_sequence:
         frames = stratum_replicates(stats, seq, n_boot, seed + 1)
         out["per_sequence"] = {s: intervals(r, level) for s, r in frames.items()}
@@ -216,6 +213,5 @@ def paired_differences(stats: np.ndarray, other: np.ndarray, weather: Sequence, 
 
 
 __all__ = ["RESAMPLING", "bootstrap", "bootstrap_all", "columns", "stratum_replicates",
-           "sequence_replicates", "sequences_by_weather", "intervals", "intervals_mc",
-           "paired_difference",
+           "sequence_replicates", "sequences_by_weather", "intervals", "paired_difference",
            "paired_differences", "percentile_mc_interval"]

@@ -170,6 +170,22 @@ def _weathers_versus_prior(scores: dict, pct: str) -> list[str]:
             "above 0 is better, errors: below 0 is better):", "", *table, ""]
 
 
+def paired_cell(d: dict, higher: bool, digits: int) -> str:
+    """One paired difference (`bootstrap.paired_difference`) as a table cell: the difference,
+    its CI, whether the CI lies on the better side of 0 (`higher`: above 0 is better), the worse
+    or holds it, and "(at the edge)" for a CI at the edge of its Monte-Carlo error."""
+    if d.get("diff") is None:
+        return "—"
+    text = f"{d['diff']:+.{digits}f}"
+    lo, hi = d.get("ci") or (None, None)
+    if lo is None or hi is None:
+        return text
+    better, worse = (lo > 0, hi < 0) if higher else (hi < 0, lo > 0)
+    text += (f" [{lo:+.{digits}f}, {hi:+.{digits}f}] "
+             + ("better" if better else "worse" if worse else "holds 0"))
+    return text + (" (at the edge)" if d.get("edge") else "")
+
+
 def paired_weather_table(columns: list[tuple[str, dict | None, bool, int]],
                          sequences: dict) -> list[str]:
     """A markdown table of paired differences per weather: `columns` of (heading, a
@@ -184,19 +200,8 @@ def paired_weather_table(columns: list[tuple[str, dict | None, bool, int]],
     for w in weathers:
         cells = []
         for _, paired, higher, digits in columns:
-            d = ((paired or {}).get("per_weather") or {}).get(w) or {}
-            if d.get("diff") is None:
-                cells.append("—")
-                continue
-            lo, hi = d.get("ci") or (None, None)
-            text = f"{d['diff']:+.{digits}f}"
-            if lo is not None and hi is not None:
-                better, worse = (lo > 0, hi < 0) if higher else (hi < 0, lo > 0)
-                text += (f" [{lo:+.{digits}f}, {hi:+.{digits}f}] "
-                         + ("better" if better else "worse" if worse else "holds 0"))
-                if d.get("edge"):
-                    text += " (at the edge)"
-            cells.append(text)
+            cells.append(paired_cell(((paired or {}).get("per_weather") or {}).get(w) or {},
+                                     higher, digits))
         lines.append(f"| {w} | {sequences.get(w, '?')} | " + " | ".join(cells) + " |")
     return lines + ["", "\"at the edge\": a bound's Monte-Carlo interval holds 0, so more "
                     "replicates may move it across 0 (decision 0248)."]

@@ -383,7 +383,8 @@ def compare(
                         "captions, detect.enabled=true).")] = "captioner",
     seeds: Annotated[Optional[str], typer.Option(
         "--seeds", help="key.path=v1,v2,…: run every arm at each value and pair arm and base "
-                        "seed by seed, e.g. --seeds finetune.seed=0,1,2.")] = None,
+                        "seed by seed, e.g. --seeds finetune.seed=0,1,2; several keys take "
+                        "each value together: --seeds align.seed,detect.seed,finetune.seed=0,1,2.")] = None,
     run_: Annotated[bool, typer.Option("--run", help="Compute missing arms through `score` "
                                                      "first.")] = False,
     config: ConfigOpt = None, set_: SetOpt = None, store: StoreOpt = None,

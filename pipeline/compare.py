@@ -30,18 +30,23 @@ MODELS = ("captioner", "head")
 
 @dataclass(frozen=True)
 class Seeds:
-    """`key=v1,v2,…`: the arms are run once per value of `key`."""
-    key: str
+    """`key=v1,v2,…`: the arms are run once per value of `key`; `k1,k2=v1,v2,…` sets every
+    key to the value together (e.g. every training seed of the pipeline at once)."""
+    keys: tuple[str, ...]
     values: tuple[str, ...]
 
     @classmethod
     def parse(cls, text: str) -> "Seeds":
-        key, sep, values = text.partition("=")
+        keys, sep, values = text.partition("=")
+        names = tuple(k.strip() for k in keys.split(","))
         items = tuple(v.strip() for v in values.split(",") if v.strip())
-        if not sep or not key.strip() or not items:
+        if not sep or not all(names) or not items:
             raise PipelineError(f"--seeds {text!r}: expected key.path=v1,v2,… "
-                                "(e.g. finetune.seed=0,1,2)")
-        return cls(key.strip(), items)
+                                "(e.g. finetune.seed=0,1,2, or "
+                                "align.seed,detect.seed,finetune.seed=0,1,2)")
+        if len(set(names)) != len(names):
+            raise PipelineError(f"--seeds {text!r}: a key is named twice")
+        return cls(names, items)
 
 
 def split_of(sets: Sequence[str], arms: Sequence[Variant]) -> tuple[list[str], str | None]:
@@ -59,8 +64,8 @@ def expand(arms: Sequence[Variant], seeds: Seeds | None) -> list[list[Variant]]:
     """One list of arms per seed value (the arms themselves without `--seeds`)."""
     if seeds is None:
         return [list(arms)]
-    return [[Variant(f"{a.name}@{v}", (*a.overrides, f"{seeds.key}={v}")) for a in arms]
-            for v in seeds.values]
+    return [[Variant(f"{a.name}@{v}", (*a.overrides, *(f"{k}={v}" for k in seeds.keys)))
+             for a in arms] for v in seeds.values]
 
 
 def _stats_path(result: VariantResult, model: str):

@@ -97,6 +97,12 @@ def test_val_is_the_default_split_and_an_arm_may_not_choose_its_own():
     assert rounds[1][1].overrides == ("score.found=3", "captions.seed=1")
     with pytest.raises(PipelineError, match="key.path=v1"):
         Seeds.parse("captions.seed")
+    both = expand(ARMS[:1], Seeds.parse("captions.seed, score.seed=4,5"))
+    assert both[1][0].overrides == ("captions.seed=5", "score.seed=5")
+    with pytest.raises(PipelineError, match="named twice"):
+        Seeds.parse("score.seed,score.seed=0,1")
+    with pytest.raises(PipelineError, match="key.path=v1"):
+        Seeds.parse(",score.seed=0,1")
 
 
 def test_arm_minus_base_by_the_paired_bootstrap(req):

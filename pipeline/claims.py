@@ -312,8 +312,9 @@ def render_markdown(claims: list[Claim], meta: dict) -> str:
              "other side, *inconclusive* otherwise (pipeline/claims.py). The CIs resample the "
              "scored sequences and frames of one trained model per configuration: they hold "
              "no training-seed noise, so a verdict that a second seed would not repeat can "
-             "still read *reproduced* (rerun with another `*.seed` to check; "
-             "docs/performance.md has the detection head over three seeds). Weather figure: "
+             "still read *reproduced* (rerun with another `*.seed` to check: `pipeline compare "
+             "--seeds align.seed,detect.seed,finetune.seed=0,1,2`, `bench/seed_report.py`; "
+             "docs/results/seeds-ce7ad76 has the demo default over three seeds). Weather figure: "
              "table1_weather.png.", "",
              "| Claim | Verdict | Paper | This run (point [CI]) |", "|---|---|---|---|"]
     for c in claims:

@@ -2,7 +2,7 @@
 scored figures: the captioner against the prior (issue 12: F1, range and azimuth overall and on
 the held-out weathers, the zero-input drop) and the head (issue 13: F1, range and azimuth MAE,
 head − prior and head − captioner). Each CI cell says whether it excludes 0 on the better side,
-holds 0, or sits at the edge of its Monte-Carlo error (decision 0248).
+holds 0 or is worse, and whether it sits at the edge of its Monte-Carlo error (decision 0248).
 
 Training-seed noise is outside every CI `score` prints: a CI resamples the frames and sequences
 of one trained model. This reads what is scored and chooses nothing; run it on val
@@ -23,16 +23,10 @@ HELD_OUT = ("fog", "lightsnow")
 
 
 def cell(diff: dict | None, higher_better: bool, digits: int) -> str:
-    """`+0.181 [+0.087, +0.278] ✓` (better, CI excludes 0), `· ` (holds 0), `edge`, `✗` (worse)."""
-    if not diff or diff.get("ci") is None:
-        return "—"
-    lo, hi = diff["ci"]
-    text = f"{diff['diff']:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
-    if diff.get("edge"):
-        return text + " edge"
-    better = lo > 0 if higher_better else hi < 0
-    worse = hi < 0 if higher_better else lo > 0
-    return text + (" ✓" if better else " ✗" if worse else " ·")
+    """report.md's cell: the difference, its CI, better / worse / holds 0, and the edge."""
+    from stages.captioning.report import paired_cell
+
+    return paired_cell(diff or {}, higher_better, digits)
 
 
 def rows(scores: dict) -> dict[str, str]:
@@ -84,8 +78,8 @@ def main() -> None:
     split = results[0].scores.get("split", "test") if results[0].scores else "?"
     print(f"# {', '.join(seeds.keys)} = {', '.join(seeds.values)} on **{split}**"
           + (" (REPORT ONLY: val decides)" if split == "test" else ""))
-    print("\n✓: the CI excludes 0 on the better side; ·: holds 0; ✗: worse; edge: a bound within"
-          " its Monte-Carlo error of 0 (0248).\n")
+    print("\nbetter / worse: the CI excludes 0 on that side; at the edge: a bound within its"
+          " Monte-Carlo error of 0 (decision 0248).\n")
     names = list(table[0][1])
     for part in (names[:len(names) // 2 + 1], names[len(names) // 2 + 1:]):
         print("| seed | " + " | ".join(part) + " |")

@@ -117,12 +117,24 @@ def _means(rows: list[dict], n_rounds: int) -> list[dict]:
         by_arm.setdefault(r["arm"].rpartition("@")[0], []).append(r)
     out = []
     for arm, rs in by_arm.items():
-        mean = {}
-        for m, *_ in METRICS:
+        mean, better, worse = {}, {}, {}
+        for m, _, higher, _ in METRICS:
             vals = [r["differences"][m]["diff"] for r in rs]
             mean[m] = None if None in vals else sum(vals) / len(vals)
-        out.append({"arm": arm, "seeds": len(rs), "diff": mean})
+            sides = [_side(r["differences"][m], higher) for r in rs]
+            better[m], worse[m] = sides.count("better"), sides.count("worse")
+        out.append({"arm": arm, "seeds": len(rs), "diff": mean, "better": better,
+                    "worse": worse})
     return out
+
+
+def _side(d: dict, higher: bool) -> str | None:
+    """"better" / "worse" when the CI excludes 0 on that side and is not at the edge."""
+    lo, hi = d.get("ci") or (None, None)
+    if lo is None or hi is None or d.get("edge"):
+        return None
+    return ("better" if (lo > 0 if higher else hi < 0) else
+            "worse" if (hi < 0 if higher else lo > 0) else None)
 
 
 def render(result: dict[str, Any]) -> str:
@@ -146,13 +158,15 @@ def render(result: dict[str, Any]) -> str:
         lines.append(f"| {r['arm']} | {r['base']} | {r['n_frames']} | {r['n_sequences']} | "
                      + " | ".join(cells) + " |")
     for mean in result["means"]:
-        cells = ["—" if mean["diff"][m] is None else f"{mean['diff'][m]:+.{digits}f}"
+        cells = ["—" if mean["diff"][m] is None else
+                 f"{mean['diff'][m]:+.{digits}f}" + _counts(mean, m)
                  for m, _, _, digits in METRICS]
         lines.append(f"| **{mean['arm']}, mean of {mean['seeds']} seeds** | | | | "
                      + " | ".join(cells) + " |")
     lines += ["", "F1: above 0 is better; errors and hallucination: below 0 is better. \"at the "
               "edge\": a bound's Monte-Carlo interval holds 0, so more replicates (score."
-              "bootstrap) may move it across 0 (decision 0248).", ""]
+              "bootstrap) may move it across 0 (decision 0248). A mean row counts the seeds "
+              "whose CI is better or worse (not at the edge).", ""]
     for r in result["rows"]:
         weathers = list(r["differences"]["f1"].get("per_weather") or {})
         if not weathers:
@@ -172,6 +186,13 @@ def render(result: dict[str, Any]) -> str:
                       "frames of the same route(s) and says little about the weather."]
         lines.append("")
     return "\n".join(lines)
+
+
+def _counts(mean: dict, metric: str) -> str:
+    """" (better on 2, worse on 1 of 3)": the seeds whose CI excludes 0 on each side."""
+    parts = [f"{side} on {mean[side][metric]}" for side in ("better", "worse")
+             if mean[side][metric]]
+    return f" ({', '.join(parts)} of {mean['seeds']})" if parts else ""
 
 
 def compare_arms(req: TableRequest, arms: Sequence[Variant], *, model: str = "captioner",

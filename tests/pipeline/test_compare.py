@@ -141,8 +141,10 @@ def test_seed_by_seed_with_the_mean_and_a_test_comparison_is_labelled(req):
     (mean,) = result["means"]
     diffs = [r["differences"]["f1"]["diff"] for r in result["rows"]]
     assert mean["arm"] == "more" and mean["diff"]["f1"] == pytest.approx(sum(diffs) / 3)
+    assert (mean["better"]["f1"], mean["worse"]["f1"]) == (3, 0)   # one more of 4, every seed
     text = render(result)
     assert "TEST SPLIT — REPORT ONLY" in text and "mean of 3 seeds" in text
+    assert "(better on 3 of 3)" in text
 
 
 def test_cli_compare(req):

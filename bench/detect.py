@@ -219,7 +219,12 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
                           "range_mae": b["range_mae"],
                           "azimuth_mae": b["azimuth_mae"], "near_share": b["near_share"],
                           "pairs": b["n"]}
+    from range_error import near_truck_fates, near_truck_offsets
+
+    near_trucks = {"fates": dict(near_truck_fates(gt, pred, 25.0, near_m, near_deg)),
+                   "nearest_written": near_truck_offsets(gt, pred, 25.0)}
     return {"val_pairs": out, "near_gate": [near_m, near_deg], "val_nms": nms,
+            "val_near_trucks": near_trucks,
             "val_per_weather": per_weather,
             "val_gt_detected": round(sum(found) / max(1, len(found)), 3),
             "val_duplicates": round(sum(dup) / max(1, len(dup)), 3), "val_sweep": sweep}

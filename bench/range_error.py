@@ -34,6 +34,32 @@ def near_truck_fates(gt, pred, near_m: float, gate_m: float, gate_deg: float) ->
     return fates
 
 
+def near_truck_offsets(gt, pred, near_m: float, window_m: float = 12.0,
+                       window_deg: float = 15.0) -> dict:
+    """For each GT truck closer than `near_m`, the written object nearest to it in range within
+    `window_m` and `window_deg` (any class): per class written, how many and their mean signed
+    range and azimuth offset (written − GT). A truck's return comes from its near face, half a
+    truck length before the centre its GT range names; a head that places the face writes a
+    negative range offset."""
+    out: dict[str, list] = {}
+    for g_objs, p_objs in zip(gt, pred):
+        for o in g_objs:
+            if o.cls != "truck" or o.range_m is None or o.range_m >= near_m:
+                continue
+            cands = [q for q in p_objs if q.range_m is not None and q.azimuth_deg is not None
+                     and abs(q.range_m - o.range_m) <= window_m
+                     and abs(q.azimuth_deg - o.azimuth_deg) <= window_deg]
+            if not cands:
+                out.setdefault("none", []).append((0.0, 0.0))
+                continue
+            q = min(cands, key=lambda q: abs(q.range_m - o.range_m))
+            out.setdefault(q.cls, []).append((q.range_m - o.range_m,
+                                              q.azimuth_deg - o.azimuth_deg))
+    return {c: {"n": len(v), "range_offset_m": round(sum(d for d, _ in v) / len(v), 2),
+                "azimuth_offset_deg": round(sum(a for _, a in v) / len(v), 2)}
+            for c, v in sorted(out.items())}
+
+
 def main() -> None:
     import numpy as np
 
@@ -83,6 +109,8 @@ def main() -> None:
     fates = near_truck_fates(g, p, args.near_truck_m, NEAR_RANGE_M, NEAR_AZIMUTH_DEG)
     print(f"  GT trucks under {args.near_truck_m:g} m: {sum(fates.values())}; written within the "
           f"near gate as: {dict(fates.most_common())}")
+    print(f"  the nearest written object to each (any class, within 12 m and 15 deg): "
+          f"{near_truck_offsets(g, p, args.near_truck_m)}")
 
 
 if __name__ == "__main__":

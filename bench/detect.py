@@ -222,7 +222,12 @@ def val_diagnostic(ingest, pout: Path, threshold: float, captions, near_m: float
     from range_error import near_truck_fates, near_truck_offsets
 
     near_trucks = {"fates": dict(near_truck_fates(gt, pred, 25.0, near_m, near_deg)),
-                   "nearest_written": near_truck_offsets(gt, pred, 25.0)}
+                   "nearest_written": near_truck_offsets(gt, pred, 25.0),
+                   "fates_per_weather": {
+                       w: dict(near_truck_fates([g for g, f in zip(gt, frames) if f["weather"] == w],
+                                                [p for p, f in zip(pred, frames) if f["weather"] == w],
+                                                25.0, near_m, near_deg))
+                       for w in sorted({f["weather"] for f in frames})}}
     return {"val_pairs": out, "near_gate": [near_m, near_deg], "val_nms": nms,
             "val_near_trucks": near_trucks,
             "val_per_weather": per_weather,

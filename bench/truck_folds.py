@@ -1,0 +1,121 @@
+"""The truck classifier alone on train folds (decisions 0245, 0250): does a feature variant tell
+near trucks from sedans better in the weathers that attenuate the return (0243's addendum)?
+
+For each fold, the classifier of `stages.detection.extent` is fitted on the train frames'
+visible GT sedans and trucks outside the fold (as `detect` fits it, on the same row z-scores)
+and scored on the fold's: ROC AUC overall, on near objects (< 25 m), and on near objects per
+weather. A variant appends features that say how much the frame's own weather attenuates it:
+- `floor`: the frame's median bin in dB over the train rows' mean (rain, sleet and snow raise
+  the noise floor, `stages/kradar/weather.py`), alone and times the return's dB and the peak dB;
+- `clutter`: the log count of the frame's bins above z 3 within 10 m (near-range backscatter).
+Only train frames are read: neither val nor test.
+
+Usage: python bench/truck_folds.py --store DIR [--variants base,floor,clutter,floor+clutter]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+FOLDS = {"A": (131, 103, 148, 101, 9, 109, 147, 135, 146, 107),      # 0243 addendum
+         "B": (143, 28, 142, 139, 104, 119, 114, 138, 106, 11)}
+NEAR_M = 25.0
+RETURN_DB, PEAK_DB = 4, 5           # extent.feature_maps' base order
+
+
+def frame_extras(z, rows_db, axes, kinds: list[str]):
+    """(N, k) per-frame features of the row z-scores `z` (N, h, w)."""
+    import numpy as np
+
+    z = np.asarray(z, np.float64)
+    cols = []
+    if "floor" in kinds:
+        cols.append(np.median(z * np.asarray(rows_db)[None, :, None], axis=(1, 2)))
+    if "clutter" in kinds:
+        near = np.asarray(axes[0]) < 10.0
+        cols.append(np.log1p((z[:, near] > 3).sum(axis=(1, 2))))
+    return np.stack(cols, 1) if cols else np.zeros((len(z), 0))
+
+
+def main() -> None:
+    import numpy as np
+    import torch
+
+    from detect import artifacts        # bench/detect.py
+    from schemas.captions import CaptionsConfig
+    from schemas.detect import DetectConfig
+    from stages.detect import plan, target_tensors
+    from stages.detection import extent
+    from stages.detection.head import (CLASSES, SCALES, power_db_per_unit, power_stats,
+                                       radar_axes, radar_set, visible_targets)
+    from stages.nn.detr_head import frame_power, row_stats, row_z
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--store", required=True, type=Path)
+    ap.add_argument("--variants", default="base,floor,clutter,floor+clutter")
+    args = ap.parse_args()
+    arts = artifacts(args.store)
+    cfg = DetectConfig()
+    job = plan(cfg, arts, Path("/tmp"), CaptionsConfig())
+    ids = job["ids"]["train"]
+    radar = radar_set(Path(job["project_dir"]), ids, job["stats"])
+    spec = power_stats(job["stats"])
+    power = torch.cat([frame_power(torch.stack([radar[i] for i in range(lo, min(lo + 256, len(ids)))]),
+                                   spec)[:, 0] for lo in range(0, len(ids), 256)])
+    stats = row_stats(power)
+    z = row_z(power, stats)
+    axes = radar_axes(radar)
+    targets, _ = visible_targets([target_tensors(t) for t in job["targets"]["train"]], z, axes,
+                                 cfg.target_min_z)
+    rows_db = extent.db_rows(stats.numpy(), power_db_per_unit(job["stats"]))
+    meta = {r: None for r in ids}
+    from stages.common.frames import read_frames
+    for rec in read_frames(arts["ingest"]):
+        if rec["frame_id"] in meta:
+            meta[rec["frame_id"]] = (rec["seq"], rec["weather"])
+    frames, rng, az, truck = [], [], [], []
+    for i, (cls, box) in enumerate(targets):
+        for j, c in enumerate(cls.tolist()):
+            if CLASSES[c] in extent.VEHICLES:
+                frames.append(i)
+                rng.append(float(box[j, 0]) * SCALES["range_m"])
+                az.append(float(box[j, 1]) * SCALES["azimuth_deg"])
+                truck.append(CLASSES[c] == "Bus or Truck")
+    frames, rng, truck = np.array(frames), np.array(rng), np.array(truck)
+    base = extent.features_at(z.numpy(), axes, frames, rng, az, rows_db)
+    seq = np.array([meta[ids[f]][0] for f in frames])
+    weather = np.array([meta[ids[f]][1] for f in frames])
+    for variant in args.variants.split(","):
+        kinds = [] if variant == "base" else variant.split("+")
+        extra = frame_extras(z.numpy(), rows_db, axes, kinds)[frames]
+        if "floor" in kinds:
+            fl = extra[:, [0]]
+            extra = np.c_[extra, fl * base[:, [RETURN_DB]], fl * base[:, [PEAK_DB]]]
+        x = np.c_[base, extra]
+        for name, fold in FOLDS.items():
+            held = np.isin(seq, fold)
+            model = extent.fit(x[~held], truck[~held])
+            score = extent.logits(model, x[held])
+            near = rng[held] < NEAR_M
+            row = {"variant": variant, "fold": name, "features": x.shape[1],
+                   "auc": round(extent._auc(score, truck[held]), 4),
+                   "near_auc": round(extent._auc(score[near], truck[held][near]), 4),
+                   "near_trucks": int((truck[held] & near).sum())}
+            for w in sorted(set(weather[held])):
+                sel = near & (weather[held] == w)
+                if truck[held][sel].any() and (~truck[held][sel]).any():
+                    row[f"near_auc_{w}"] = round(extent._auc(score[sel], truck[held][sel]), 3)
+                    t = sel & truck[held]
+                    row[f"near_trucks_called_{w}"] = f"{int((score[t] > 1.0).sum())}/{int(t.sum())}"
+            # near trucks the classifier calls trucks at logit 1.0 (0245's val choice)
+            row["near_trucks_called"] = int(((score > 1.0) & truck[held] & near).sum())
+            row["near_sedans_called"] = int(((score > 1.0) & ~truck[held] & near).sum())
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -7,10 +7,12 @@ and scored on the fold's: ROC AUC overall, on near objects (< 25 m), and on near
 weather. A variant appends features that say how much the frame's own weather attenuates it:
 - `floor`: the frame's median bin in dB over the train rows' mean (rain, sleet and snow raise
   the noise floor, `stages/kradar/weather.py`), alone and times the return's dB and the peak dB;
+- `top`: the frame's 95th-percentile bin in dB over the train rows' mean (its strong returns,
+  which radome loss lowers as it lowers a truck's), alone and times the same two;
 - `clutter`: the log count of the frame's bins above z 3 within 10 m (near-range backscatter).
 Only train frames are read: neither val nor test.
 
-Usage: python bench/truck_folds.py --store DIR [--variants base,floor,clutter,floor+clutter]
+Usage: python bench/truck_folds.py --store DIR [--variants base,top,...] [--kfold 4]
 """
 from __future__ import annotations
 
@@ -35,6 +37,9 @@ def frame_extras(z, rows_db, axes, kinds: list[str]):
     cols = []
     if "floor" in kinds:
         cols.append(np.median(z * np.asarray(rows_db)[None, :, None], axis=(1, 2)))
+    if "top" in kinds:      # the frame's strong returns (road edges, objects): radome loss lowers them
+        db = z * np.asarray(rows_db)[None, :, None]
+        cols.append(np.percentile(db.reshape(len(z), -1), 95, axis=1))
     if "clutter" in kinds:
         near = np.asarray(axes[0]) < 10.0
         cols.append(np.log1p((z[:, near] > 3).sum(axis=(1, 2))))
@@ -56,7 +61,9 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", required=True, type=Path)
-    ap.add_argument("--variants", default="base,floor,clutter,floor+clutter")
+    ap.add_argument("--variants", default="base,floor,top,clutter,floor+top")
+    ap.add_argument("--kfold", type=int, default=0,
+                    help="K folds of the train sequences (a seeded shuffle) instead of A and B")
     args = ap.parse_args()
     arts = artifacts(args.store)
     cfg = DetectConfig()
@@ -89,14 +96,19 @@ def main() -> None:
     base = extent.features_at(z.numpy(), axes, frames, rng, az, rows_db)
     seq = np.array([meta[ids[f]][0] for f in frames])
     weather = np.array([meta[ids[f]][1] for f in frames])
+    folds = FOLDS
+    if args.kfold:
+        order = np.random.default_rng(0).permutation(sorted({m[0] for m in meta.values()}))
+        folds = {str(k): tuple(order[k::args.kfold].tolist()) for k in range(args.kfold)}
     for variant in args.variants.split(","):
         kinds = [] if variant == "base" else variant.split("+")
         extra = frame_extras(z.numpy(), rows_db, axes, kinds)[frames]
-        if "floor" in kinds:
-            fl = extra[:, [0]]
-            extra = np.c_[extra, fl * base[:, [RETURN_DB]], fl * base[:, [PEAK_DB]]]
+        for k in ("floor", "top"):    # each level alone and times the return's and peak's dB
+            if k in kinds:
+                lv = extra[:, [[c for c in ("floor", "top", "clutter") if c in kinds].index(k)]]
+                extra = np.c_[extra, lv * base[:, [RETURN_DB]], lv * base[:, [PEAK_DB]]]
         x = np.c_[base, extra]
-        for name, fold in FOLDS.items():
+        for name, fold in folds.items():
             held = np.isin(seq, fold)
             model = extent.fit(x[~held], truck[~held])
             score = extent.logits(model, x[held])

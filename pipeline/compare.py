@@ -130,11 +130,9 @@ def _means(rows: list[dict], n_rounds: int) -> list[dict]:
 
 def _side(d: dict, higher: bool) -> str | None:
     """"better" / "worse" when the CI excludes 0 on that side and is not at the edge."""
-    lo, hi = d.get("ci") or (None, None)
-    if lo is None or hi is None or d.get("edge"):
-        return None
-    return ("better" if (lo > 0 if higher else hi < 0) else
-            "worse" if (hi < 0 if higher else lo > 0) else None)
+    from stages.captioning.report import paired_side
+
+    return None if d.get("edge") else paired_side(d, higher)
 
 
 def render(result: dict[str, Any]) -> str:

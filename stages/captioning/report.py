@@ -170,6 +170,16 @@ def _weathers_versus_prior(scores: dict, pct: str) -> list[str]:
             "above 0 is better, errors: below 0 is better):", "", *table, ""]
 
 
+def paired_side(d: dict, higher: bool) -> str | None:
+    """"better" / "worse" when a paired difference's CI excludes 0 on that side (`higher`:
+    above 0 is better), else None (it holds 0, or has no CI)."""
+    lo, hi = d.get("ci") or (None, None)
+    if lo is None or hi is None:
+        return None
+    better, worse = (lo > 0, hi < 0) if higher else (hi < 0, lo > 0)
+    return "better" if better else "worse" if worse else None
+
+
 def paired_cell(d: dict, higher: bool, digits: int) -> str:
     """One paired difference (`bootstrap.paired_difference`) as a table cell: the difference,
     its CI, whether the CI lies on the better side of 0 (`higher`: above 0 is better), the worse
@@ -180,9 +190,7 @@ def paired_cell(d: dict, higher: bool, digits: int) -> str:
     lo, hi = d.get("ci") or (None, None)
     if lo is None or hi is None:
         return text
-    better, worse = (lo > 0, hi < 0) if higher else (hi < 0, lo > 0)
-    text += (f" [{lo:+.{digits}f}, {hi:+.{digits}f}] "
-             + ("better" if better else "worse" if worse else "holds 0"))
+    text += f" [{lo:+.{digits}f}, {hi:+.{digits}f}] " + (paired_side(d, higher) or "holds 0")
     return text + (" (at the edge)" if d.get("edge") else "")
 
 

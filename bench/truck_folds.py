@@ -12,7 +12,11 @@ weather. A variant appends features that say how much the frame's own weather at
 - `clutter`: the log count of the frame's bins above z 3 within 10 m (near-range backscatter).
 Only train frames are read: neither val nor test.
 
-Usage: python bench/truck_folds.py --store DIR [--variants base,top,...] [--kfold 4]
+`--linear` appends each level alone, without its products with the return's and peak's dB: one
+weight per level, which can only shift the dB features' scale by the frame's (a return
+compensated for radome loss is the return plus a multiple of the level).
+
+Usage: python bench/truck_folds.py --store DIR [--variants base,top,...] [--kfold 4] [--linear]
 """
 from __future__ import annotations
 
@@ -64,6 +68,8 @@ def main() -> None:
     ap.add_argument("--variants", default="base,floor,top,clutter,floor+top")
     ap.add_argument("--kfold", type=int, default=0,
                     help="K folds of the train sequences (a seeded shuffle) instead of A and B")
+    ap.add_argument("--linear", action="store_true",
+                    help="the levels alone, without their products with the dB features")
     args = ap.parse_args()
     arts = artifacts(args.store)
     cfg = DetectConfig()
@@ -104,7 +110,7 @@ def main() -> None:
         kinds = [] if variant == "base" else variant.split("+")
         extra = frame_extras(z.numpy(), rows_db, axes, kinds)[frames]
         for k in ("floor", "top"):    # each level alone and times the return's and peak's dB
-            if k in kinds:
+            if k in kinds and not args.linear:
                 lv = extra[:, [[c for c in ("floor", "top", "clutter") if c in kinds].index(k)]]
                 extra = np.c_[extra, lv * base[:, [RETURN_DB]], lv * base[:, [PEAK_DB]]]
         x = np.c_[base, extra]
@@ -113,7 +119,7 @@ def main() -> None:
             model = extent.fit(x[~held], truck[~held])
             score = extent.logits(model, x[held])
             near = rng[held] < NEAR_M
-            row = {"variant": variant, "fold": name, "features": x.shape[1],
+            row = {"variant": variant + (" linear" if args.linear and kinds else ""), "fold": name, "features": x.shape[1],
                    "auc": round(extent._auc(score, truck[held]), 4),
                    "near_auc": round(extent._auc(score[near], truck[held][near]), 4),
                    "near_trucks": int((truck[held] & near).sum())}

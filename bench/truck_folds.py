@@ -9,7 +9,12 @@ weather. A variant appends features that say how much the frame's own weather at
   the noise floor, `stages/kradar/weather.py`), alone and times the return's dB and the peak dB;
 - `top`: the frame's 95th-percentile bin in dB over the train rows' mean (its strong returns,
   which radome loss lowers as it lowers a truck's), alone and times the same two;
-- `clutter`: the log count of the frame's bins above z 3 within 10 m (near-range backscatter).
+- `clutter`: the log count of the frame's bins above z 3 within 10 m (near-range backscatter);
+- `comp`: no new feature; the return's and peak's dB are compensated for the frame's floor,
+  less the slope with which the GT *sedans'* return falls as the floor rises (fitted on the
+  fold's training rows, with the range beside the floor). Sedans are common in every weather,
+  so the slope measures attenuation rather than which weathers happen to hold more trucks,
+  which a freely fitted floor weight also learns.
 Only train frames are read: neither val nor test.
 
 `--linear` appends each level alone, without its products with the return's and peak's dB: one
@@ -48,6 +53,24 @@ def frame_extras(z, rows_db, axes, kinds: list[str]):
         near = np.asarray(axes[0]) < 10.0
         cols.append(np.log1p((z[:, near] > 3).sum(axis=(1, 2))))
     return np.stack(cols, 1) if cols else np.zeros((len(z), 0))
+
+
+def compensated(x, floor, range_m, fit_rows):
+    """`x` with its return and peak dB (and their products with the range) less
+    slope * (floor - its mean), the slope of each against the floor on the GT sedans of
+    `fit_rows` (least squares with the range beside it)."""
+    import numpy as np
+
+    from stages.detection.extent import N_BASE
+
+    x = x.copy()
+    design = np.c_[np.ones(fit_rows.sum()), floor[fit_rows], range_m[fit_rows]]
+    shift = floor - floor[fit_rows].mean()
+    for col in (RETURN_DB, PEAK_DB):
+        slope = np.linalg.lstsq(design, x[fit_rows, col], rcond=None)[0][1]
+        x[:, col] -= slope * shift
+        x[:, N_BASE + 1 + col] = x[:, col] * x[:, N_BASE]    # its product with range / 80 m
+    return x
 
 
 def main() -> None:
@@ -114,8 +137,11 @@ def main() -> None:
                 lv = extra[:, [[c for c in ("floor", "top", "clutter") if c in kinds].index(k)]]
                 extra = np.c_[extra, lv * base[:, [RETURN_DB]], lv * base[:, [PEAK_DB]]]
         x = np.c_[base, extra]
+        floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[frames, 0]
         for name, fold in folds.items():
             held = np.isin(seq, fold)
+            if "comp" in kinds:
+                x = compensated(np.c_[base, extra], floor, rng, ~held & ~truck)
             model = extent.fit(x[~held], truck[~held])
             score = extent.logits(model, x[held])
             near = rng[held] < NEAR_M

@@ -14,7 +14,9 @@ weather. A variant appends features that say how much the frame's own weather at
   less the slope with which the GT *sedans'* return falls as the floor rises (fitted on the
   fold's training rows, with the range beside the floor). Sedans are common in every weather,
   so the slope measures attenuation rather than which weathers happen to hold more trucks,
-  which a freely fitted floor weight also learns.
+  which a freely fitted floor weight also learns;
+- `compz`: the same shift applied to the whole map, in each row's z units, before every base
+  feature is computed (the counts above z 1, 2, 3 too).
 Only train frames are read: neither val nor test.
 
 `--linear` appends each level alone, without its products with the return's and peak's dB: one
@@ -142,6 +144,14 @@ def main() -> None:
             held = np.isin(seq, fold)
             if "comp" in kinds:
                 x = compensated(np.c_[base, extra], floor, rng, ~held & ~truck)
+            if "compz" in kinds:
+                fit_rows = ~held & ~truck
+                design = np.c_[np.ones(fit_rows.sum()), floor[fit_rows], rng[fit_rows]]
+                slope = np.linalg.lstsq(design, base[fit_rows, RETURN_DB], rcond=None)[0][1]
+                frame_floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[:, 0]
+                shift = -slope * (frame_floor - floor[fit_rows].mean())      # dB, per frame
+                z_comp = z.numpy() + shift[:, None, None] / np.asarray(rows_db)[None, :, None]
+                x = np.c_[extent.features_at(z_comp, axes, frames, rng, az, rows_db), extra]
             model = extent.fit(x[~held], truck[~held])
             score = extent.logits(model, x[held])
             near = rng[held] < NEAR_M

@@ -15,6 +15,9 @@ weather. A variant appends features that say how much the frame's own weather at
   fold's training rows, with the range beside the floor). Sedans are common in every weather,
   so the slope measures attenuation rather than which weathers happen to hold more trucks,
   which a freely fitted floor weight also learns;
+- `los`: the object's extent along the line of sight: the run of range bins, through the
+  object's bin, whose strongest z over the 3 azimuth bins around it stays above 1 and above 2
+  (log1p; a truck is 10 m long, a sedan 4.6 m);
 - `compz`: the same shift applied to the whole map, in each row's z units, before every base
   feature is computed (the counts above z 1, 2, 3 too).
 Only train frames are read: neither val nor test.
@@ -55,6 +58,29 @@ def frame_extras(z, rows_db, axes, kinds: list[str]):
         near = np.asarray(axes[0]) < 10.0
         cols.append(np.log1p((z[:, near] > 3).sum(axis=(1, 2))))
     return np.stack(cols, 1) if cols else np.zeros((len(z), 0))
+
+
+def los_runs(z, axes, frames, range_m, azimuth_deg, levels=(1.0, 2.0)):
+    """(n, len(levels)) log1p of the run of range bins through each object's bin whose
+    max-over-3-azimuth-bins z stays above each level."""
+    import numpy as np
+
+    r_axis, a_axis = (np.asarray(a, np.float64) for a in axes)
+    ri = np.abs(np.asarray(range_m)[:, None] - r_axis).argmin(1)
+    ai = np.abs(np.asarray(azimuth_deg)[:, None] - a_axis).argmin(1)
+    out = np.zeros((len(frames), len(levels)))
+    for n, (f, r, a) in enumerate(zip(frames, ri, ai)):
+        col = np.asarray(z[f][:, max(0, a - 1):a + 2]).max(1)
+        for k, level in enumerate(levels):
+            if col[r] <= level:
+                continue
+            lo, hi = r, r
+            while lo > 0 and col[lo - 1] > level:
+                lo -= 1
+            while hi < len(col) - 1 and col[hi + 1] > level:
+                hi += 1
+            out[n, k] = np.log1p(hi - lo + 1)
+    return out
 
 
 def compensated(x, floor, range_m, fit_rows):
@@ -138,6 +164,8 @@ def main() -> None:
             if k in kinds and not args.linear:
                 lv = extra[:, [[c for c in ("floor", "top", "clutter") if c in kinds].index(k)]]
                 extra = np.c_[extra, lv * base[:, [RETURN_DB]], lv * base[:, [PEAK_DB]]]
+        if "los" in kinds:
+            extra = np.c_[extra, los_runs(z.numpy(), axes, frames, rng, az)]
         x = np.c_[base, extra]
         floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[frames, 0]
         for name, fold in folds.items():

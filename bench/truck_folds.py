@@ -26,7 +26,12 @@ Only train frames are read: neither val nor test.
 weight per level, which can only shift the dB features' scale by the frame's (a return
 compensated for radome loss is the return plus a multiple of the level).
 
+`--levels` prints instead how well each frame level measures the weather's attenuation: its
+mean and spread per weather over the train frames, and its correlation with the simulator's
+radome loss of the frame's weather (`stages/kradar/weather.py`).
+
 Usage: python bench/truck_folds.py --store DIR [--variants base,top,...] [--kfold 4] [--linear]
+       python bench/truck_folds.py --store DIR --levels
 """
 from __future__ import annotations
 
@@ -58,6 +63,23 @@ def frame_extras(z, rows_db, axes, kinds: list[str]):
         near = np.asarray(axes[0]) < 10.0
         cols.append(np.log1p((z[:, near] > 3).sum(axis=(1, 2))))
     return np.stack(cols, 1) if cols else np.zeros((len(z), 0))
+
+
+def print_levels(z, rows_db, axes, weathers: list[str]) -> None:
+    """One JSON line per frame level: per weather its mean ± sd (dB), and its correlation with
+    the radome loss of the frame's weather."""
+    import numpy as np
+
+    from stages.kradar.weather import WEATHER_RADAR
+
+    weathers = np.asarray(weathers)
+    loss = np.array([WEATHER_RADAR[w][0] for w in weathers])
+    for kind in ("floor", "top"):
+        level = frame_extras(z, rows_db, axes, [kind])[:, 0]
+        print(json.dumps({"level": kind,
+                          "corr_radome_loss": round(float(np.corrcoef(level, loss)[0, 1]), 3),
+                          **{w: f"{level[weathers == w].mean():+.2f} ± {level[weathers == w].std():.2f}"
+                             for w in sorted(set(weathers))}}), flush=True)
 
 
 def los_runs(z, axes, frames, range_m, azimuth_deg, levels=(1.0, 2.0)):
@@ -119,6 +141,8 @@ def main() -> None:
     ap.add_argument("--variants", default="base,floor,top,clutter,floor+top")
     ap.add_argument("--kfold", type=int, default=0,
                     help="K folds of the train sequences (a seeded shuffle) instead of A and B")
+    ap.add_argument("--levels", action="store_true",
+                    help="per-weather statistics of the frame levels, then stop")
     ap.add_argument("--linear", action="store_true",
                     help="the levels alone, without their products with the dB features")
     args = ap.parse_args()
@@ -141,6 +165,9 @@ def main() -> None:
     for rec in read_frames(arts["ingest"]):
         if rec["frame_id"] in meta:
             meta[rec["frame_id"]] = (rec["seq"], rec["weather"])
+    if args.levels:
+        print_levels(z.numpy(), rows_db, axes, [meta[i][1] for i in ids])
+        return
     frames, rng, az, truck = [], [], [], []
     for i, (cls, box) in enumerate(targets):
         for j, c in enumerate(cls.tolist()):

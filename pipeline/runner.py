@@ -8,6 +8,7 @@ import time
 import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from artifacts.manifest import StoreError, check_name
@@ -42,6 +43,9 @@ class StageResult:
         return out
 
 
+GPU_DRIVER = Path("/proc/driver/nvidia/version")   # present: the stages will run on the GPU
+
+
 def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
@@ -57,6 +61,7 @@ class Runner:
     debug: bool = False
     echo: Callable[[str], None] = _stderr
     results: list[StageResult] = field(default_factory=list)
+    _told_precision: bool = field(default=False, init=False, repr=False)
 
     def run(self, to_run: list[str], needed: list[str]) -> list[StageResult]:
         """Make every `needed` artifact available, running those in `to_run` if required."""
@@ -99,6 +104,21 @@ class Runner:
             return None
         return {"ran": ran, "cached": cached, "restored": restored}
 
+    def _tell_precision(self, section: Any) -> None:
+        """Once a run, before the first stage with `precision: auto` computes: why it will run
+        fp32 on a CPU without bf16 units, so that twice the README's times do not look like a
+        fault. Here, not in the stages, so that no stage's code (and key) changes with it."""
+        if self._told_precision or getattr(section, "precision", None) != "auto":
+            return
+        from stages.training.precision import cpu_has_bf16
+
+        self._told_precision = True
+        if cpu_has_bf16() or GPU_DRIVER.exists():
+            return
+        self.echo("  precision auto: this CPU has no bf16 units (no amx_bf16 or avx512_bf16 in "
+                  "/proc/cpuinfo), so training and decoding run in fp32: expect about twice the "
+                  "README's bf16 times (the demo: about 21 min on 2 AVX2 cores)")
+
     def _cached_parts(self, p: StagePlan) -> dict[str, int] | None:
         if not p.spec.partitioned:
             return None
@@ -121,6 +141,7 @@ class Runner:
     def _execute(self, p: StagePlan, force: bool) -> dict[str, int] | None:
         module = self._import(p)
         section = getattr(self.cfg, p.spec.section)
+        self._tell_precision(section)
         read = p.spec.read_sections(self.cfg)      # a section its key leaves out: None
         extras = {s: getattr(self.cfg, s) if s in read else None for s in p.spec.extra_sections}
         inputs = self._inputs(p)

@@ -218,3 +218,32 @@ def test_show_prints_manifest_with_path(fx):
     assert m["path"].endswith(m["key"]) and sorted(m["partitions"]) == ["1", "2", "3"]
     assert "stats.json" in m["files"] and m["schema_version"] == 1
     assert "project" in fx.run("show", "project").stdout
+
+
+def test_the_runner_says_once_why_auto_precision_runs_fp32(monkeypatch, tmp_path):
+    """A CPU without bf16 units runs `precision: auto` stages in fp32 at about twice the README's
+    times: the first such stage to compute says so, once a run; a bf16 CPU or a GPU hears
+    nothing, and neither does a stage with a fixed precision."""
+    from types import SimpleNamespace
+
+    from pipeline import runner
+    from stages.training import precision
+
+    def told(has_bf16: bool, gpu: bool, sections) -> list[str]:
+        monkeypatch.setattr(precision, "cpu_has_bf16", lambda: has_bf16)
+        driver = tmp_path / "version"
+        driver.unlink(missing_ok=True)
+        if gpu:
+            driver.write_text("NVRM")
+        monkeypatch.setattr(runner, "GPU_DRIVER", driver)
+        lines: list[str] = []
+        r = runner.Runner(store=None, cfg=None, table=None, plans={}, echo=lines.append)
+        for s in sections:
+            r._tell_precision(SimpleNamespace(precision=s))
+        return lines
+
+    lines = told(False, False, ["float32", "auto", "auto", None])
+    assert len(lines) == 1 and "no bf16 units" in lines[0] and "fp32" in lines[0]
+    assert told(False, False, ["float32", "bfloat16", None]) == []
+    assert told(True, False, ["auto", "auto"]) == []
+    assert told(False, True, ["auto"]) == []

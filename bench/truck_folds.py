@@ -105,20 +105,25 @@ def los_runs(z, axes, frames, range_m, azimuth_deg, levels=(1.0, 2.0)):
     return out
 
 
+def floor_slope(values, floor, range_m, fit_rows) -> float:
+    """The slope of `values` against the frame floor over `fit_rows` (least squares, with the
+    range beside the floor)."""
+    import numpy as np
+
+    design = np.c_[np.ones(fit_rows.sum()), floor[fit_rows], range_m[fit_rows]]
+    return float(np.linalg.lstsq(design, values[fit_rows], rcond=None)[0][1])
+
+
 def compensated(x, floor, range_m, fit_rows):
     """`x` with its return and peak dB (and their products with the range) less
     slope * (floor - its mean), the slope of each against the floor on the GT sedans of
     `fit_rows` (least squares with the range beside it)."""
-    import numpy as np
-
     from stages.detection.extent import N_BASE
 
     x = x.copy()
-    design = np.c_[np.ones(fit_rows.sum()), floor[fit_rows], range_m[fit_rows]]
     shift = floor - floor[fit_rows].mean()
     for col in (RETURN_DB, PEAK_DB):
-        slope = np.linalg.lstsq(design, x[fit_rows, col], rcond=None)[0][1]
-        x[:, col] -= slope * shift
+        x[:, col] -= floor_slope(x[:, col], floor, range_m, fit_rows) * shift
         x[:, N_BASE + 1 + col] = x[:, col] * x[:, N_BASE]    # its product with range / 80 m
     return x
 
@@ -184,6 +189,8 @@ def main() -> None:
     if args.kfold:
         order = np.random.default_rng(0).permutation(sorted({m[0] for m in meta.values()}))
         folds = {str(k): tuple(order[k::args.kfold].tolist()) for k in range(args.kfold)}
+    frame_floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[:, 0]   # comp, compz
+    floor = frame_floor[frames]
     for variant in args.variants.split(","):
         kinds = [] if variant == "base" else variant.split("+")
         extra = frame_extras(z.numpy(), rows_db, axes, kinds)[frames]
@@ -194,16 +201,13 @@ def main() -> None:
         if "los" in kinds:
             extra = np.c_[extra, los_runs(z.numpy(), axes, frames, rng, az)]
         x = np.c_[base, extra]
-        floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[frames, 0]
         for name, fold in folds.items():
             held = np.isin(seq, fold)
             if "comp" in kinds:
                 x = compensated(np.c_[base, extra], floor, rng, ~held & ~truck)
             if "compz" in kinds:
                 fit_rows = ~held & ~truck
-                design = np.c_[np.ones(fit_rows.sum()), floor[fit_rows], rng[fit_rows]]
-                slope = np.linalg.lstsq(design, base[fit_rows, RETURN_DB], rcond=None)[0][1]
-                frame_floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[:, 0]
+                slope = floor_slope(base[:, RETURN_DB], floor, rng, fit_rows)
                 shift = -slope * (frame_floor - floor[fit_rows].mean())      # dB, per frame
                 z_comp = z.numpy() + shift[:, None, None] / np.asarray(rows_db)[None, :, None]
                 x = np.c_[extent.features_at(z_comp, axes, frames, rng, az, rows_db), extra]

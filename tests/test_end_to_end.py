@@ -176,7 +176,7 @@ def _files(store: Path, keys: dict[str, str]) -> dict[str, bytes]:
     return out
 
 
-def test_same_key_same_bytes_in_two_stores(first_run, second_store):
+def test_same_key_same_bytes_in_two_stores(first_run, second_store, built_test_store):
     store, summary = first_run
     other, ran = second_store
     keys = {s["name"]: s["key"] for s in summary["stages"]}
@@ -186,7 +186,7 @@ def test_same_key_same_bytes_in_two_stores(first_run, second_store):
     differing = [p for p in a if a[p] != b[p]]
     assert not differing, differing[:5]
     for blob in b.values():
-        assert str(other).encode() not in blob and str(store).encode() not in blob
+        assert not any(str(p).encode() in blob for p in built_test_store.built_at)
 
 
 def test_a_pulled_store_works_after_its_source_is_gone(second_store, tmp_path):

@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -128,30 +129,43 @@ def compensated(x, floor, range_m, fit_rows):
     return x
 
 
-def main() -> None:
+@dataclass
+class TrainVehicles:
+    """The train frames' visible GT sedans and trucks, as `detect` fits the classifier on them."""
+    ids: list[str]              # the train frame ids, in `z`'s order
+    z: object                   # (N, h, w) the frames' power as row z-scores (numpy)
+    axes: tuple                 # (range bins m, azimuth bins deg)
+    rows_db: object             # (h,) dB of one row z-score
+    meta: dict                  # frame id -> (sequence, weather)
+    frames: object              # per vehicle: its frame's index in `ids`
+    range_m: object
+    azimuth_deg: object
+    truck: object               # per vehicle: Bus or Truck (else Sedan)
+    base: object                # (n, N_FEATURES) the classifier's features
+    seq: object
+    weather: object
+
+    @property
+    def frame_weathers(self) -> list[str]:
+        return [self.meta[i][1] for i in self.ids]
+
+
+def train_vehicles(store: Path) -> TrainVehicles:
+    """Load a store's train frames and GT vehicles (after `pipeline run --until align`)."""
     import numpy as np
     import torch
 
     from detect import artifacts        # bench/detect.py
     from schemas.captions import CaptionsConfig
     from schemas.detect import DetectConfig
+    from stages.common.frames import read_frames
     from stages.detect import plan, target_tensors
     from stages.detection import extent
     from stages.detection.head import (CLASSES, SCALES, power_db_per_unit, power_stats,
                                        radar_axes, radar_set, visible_targets)
     from stages.nn.detr_head import frame_power, row_stats, row_z
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--store", required=True, type=Path)
-    ap.add_argument("--variants", default="base,floor,top,clutter,floor+top")
-    ap.add_argument("--kfold", type=int, default=0,
-                    help="K folds of the train sequences (a seeded shuffle) instead of A and B")
-    ap.add_argument("--levels", action="store_true",
-                    help="per-weather statistics of the frame levels, then stop")
-    ap.add_argument("--linear", action="store_true",
-                    help="the levels alone, without their products with the dB features")
-    args = ap.parse_args()
-    arts = artifacts(args.store)
+    arts = artifacts(store)
     cfg = DetectConfig()
     job = plan(cfg, arts, Path("/tmp"), CaptionsConfig())
     ids = job["ids"]["train"]
@@ -166,13 +180,9 @@ def main() -> None:
                                  cfg.target_min_z)
     rows_db = extent.db_rows(stats.numpy(), power_db_per_unit(job["stats"]))
     meta = {r: None for r in ids}
-    from stages.common.frames import read_frames
     for rec in read_frames(arts["ingest"]):
         if rec["frame_id"] in meta:
             meta[rec["frame_id"]] = (rec["seq"], rec["weather"])
-    if args.levels:
-        print_levels(z.numpy(), rows_db, axes, [meta[i][1] for i in ids])
-        return
     frames, rng, az, truck = [], [], [], []
     for i, (cls, box) in enumerate(targets):
         for j, c in enumerate(cls.tolist()):
@@ -181,25 +191,58 @@ def main() -> None:
                 rng.append(float(box[j, 0]) * SCALES["range_m"])
                 az.append(float(box[j, 1]) * SCALES["azimuth_deg"])
                 truck.append(CLASSES[c] == "Bus or Truck")
-    frames, rng, truck = np.array(frames), np.array(rng), np.array(truck)
-    base = extent.features_at(z.numpy(), axes, frames, rng, az, rows_db)
-    seq = np.array([meta[ids[f]][0] for f in frames])
-    weather = np.array([meta[ids[f]][1] for f in frames])
-    folds = FOLDS
-    if args.kfold:
-        order = np.random.default_rng(0).permutation(sorted({m[0] for m in meta.values()}))
-        folds = {str(k): tuple(order[k::args.kfold].tolist()) for k in range(args.kfold)}
-    frame_floor = frame_extras(z.numpy(), rows_db, axes, ["floor"])[:, 0]   # comp, compz
+    frames, rng, az, truck = np.array(frames), np.array(rng), np.array(az), np.array(truck)
+    z = z.numpy()
+    base = extent.features_at(z, axes, frames, rng, az, rows_db)
+    return TrainVehicles(ids, z, axes, rows_db, meta, frames, rng, az, truck, base,
+                         np.array([meta[ids[f]][0] for f in frames]),
+                         np.array([meta[ids[f]][1] for f in frames]))
+
+
+def folds_of(seqs, kfold: int) -> dict:
+    """Folds A and B (0243's addendum), or `kfold` seeded folds of the sequences `seqs`."""
+    import numpy as np
+
+    if not kfold:
+        return dict(FOLDS)
+    order = np.random.default_rng(0).permutation(sorted(set(seqs)))
+    return {str(k): tuple(order[k::kfold].tolist()) for k in range(kfold)}
+
+
+def main() -> None:
+    import numpy as np
+
+    from stages.detection import extent
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--store", required=True, type=Path)
+    ap.add_argument("--variants", default="base,floor,top,clutter,floor+top")
+    ap.add_argument("--kfold", type=int, default=0,
+                    help="K folds of the train sequences (a seeded shuffle) instead of A and B")
+    ap.add_argument("--levels", action="store_true",
+                    help="per-weather statistics of the frame levels, then stop")
+    ap.add_argument("--linear", action="store_true",
+                    help="the levels alone, without their products with the dB features")
+    args = ap.parse_args()
+    v = train_vehicles(args.store)
+    if args.levels:
+        print_levels(v.z, v.rows_db, v.axes, v.frame_weathers)
+        return
+    z, axes, rows_db = v.z, v.axes, v.rows_db
+    frames, rng, az, truck, base, seq, weather = (v.frames, v.range_m, v.azimuth_deg, v.truck,
+                                                  v.base, v.seq, v.weather)
+    folds = folds_of([m[0] for m in v.meta.values()], args.kfold)
+    frame_floor = frame_extras(z, rows_db, axes, ["floor"])[:, 0]   # comp, compz
     floor = frame_floor[frames]
     for variant in args.variants.split(","):
         kinds = [] if variant == "base" else variant.split("+")
-        extra = frame_extras(z.numpy(), rows_db, axes, kinds)[frames]
+        extra = frame_extras(z, rows_db, axes, kinds)[frames]
         for k in ("floor", "top"):    # each level alone and times the return's and peak's dB
             if k in kinds and not args.linear:
                 lv = extra[:, [[c for c in ("floor", "top", "clutter") if c in kinds].index(k)]]
                 extra = np.c_[extra, lv * base[:, [RETURN_DB]], lv * base[:, [PEAK_DB]]]
         if "los" in kinds:
-            extra = np.c_[extra, los_runs(z.numpy(), axes, frames, rng, az)]
+            extra = np.c_[extra, los_runs(z, axes, frames, rng, az)]
         x = np.c_[base, extra]
         for name, fold in folds.items():
             held = np.isin(seq, fold)
@@ -209,7 +252,7 @@ def main() -> None:
                 fit_rows = ~held & ~truck
                 slope = floor_slope(base[:, RETURN_DB], floor, rng, fit_rows)
                 shift = -slope * (frame_floor - floor[fit_rows].mean())      # dB, per frame
-                z_comp = z.numpy() + shift[:, None, None] / np.asarray(rows_db)[None, :, None]
+                z_comp = z + shift[:, None, None] / np.asarray(rows_db)[None, :, None]
                 x = np.c_[extent.features_at(z_comp, axes, frames, rng, az, rows_db), extra]
             model = extent.fit(x[~held], truck[~held])
             score = extent.logits(model, x[held])

@@ -13,7 +13,8 @@ azimuth bins around the object's bin. From the profile (`elevation_features`):
 - `peak`, `top`, `bottom`: the elevation angle of the peak, and the highest and lowest angle
   within 10 dB of it.
 The classifier is then fitted as `bench/truck_folds.py` fits it (the train rows outside a fold),
-with variants appending `top` (and its product with range / 80 m), `top` and `n10`, or all six.
+with variants appending `top` (and its product with range / 80 m), `top` and `n10`, the three
+`stages.kradar.elevation` maps (`top`, `n10`, `peak`), or all six.
 Only train frames are read: neither val nor test.
 
 Usage: python bench/truck_elevation.py --store DIR [--kfold 4]
@@ -29,7 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 NAMES = ("n6", "n10", "spread", "peak", "top", "bottom")
-VARIANTS = {"base": (), "top": ("top",), "top+n10": ("top", "n10"), "all": NAMES}
+VARIANTS = {"base": (), "top": ("top",), "top+n10": ("top", "n10"),
+            "maps": ("top", "n10", "peak"),    # what stages.kradar.elevation maps
+            "all": NAMES}
 NEAR_M = 25.0
 BANDS_M = ((0, 8), (8, 15), (15, 25), (25, 50), (50, 200))
 

@@ -36,3 +36,17 @@ def test_the_profile_is_the_strongest_bin_of_the_window_around_the_object():
     assert (n10, top, bottom) == (2, 18.0, 0.0)
     # at the frame's edge the window is clipped, not wrapped
     assert feats(_frame([0.0, -40, -40, -40, -40, -40], at=(0, 0)), 0, 0, ELEVATION)[4] == 18.0
+
+
+def test_the_maps_are_the_objects_profile_features_at_every_bin():
+    from stages.kradar.elevation import MAPS, elevation_maps
+
+    feats = load_bench("truck_elevation").elevation_features
+    rng = np.random.default_rng(0)
+    p = rng.exponential(size=(7, len(ELEVATION), 5)) * 10 ** rng.uniform(-3, 0, (7, 1, 5))
+    maps = elevation_maps(p, ELEVATION)
+    assert maps.shape == (len(MAPS), 7, 5) and maps.dtype == np.float32
+    for r in range(7):
+        for a in range(5):
+            n6, n10, spread, peak, top, bottom = feats(p, r, a, ELEVATION)
+            assert tuple(maps[:, r, a]) == (top, n10, peak)

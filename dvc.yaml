@@ -76,6 +76,7 @@ stages:
     - stages/common/jsonl.py
     - stages/common/progress.py
     - stages/kradar/__init__.py
+    - stages/kradar/elevation.py
     - stages/kradar/errors.py
     - stages/kradar/fingerprint.py
     - stages/kradar/geometry.py
@@ -310,6 +311,7 @@ stages:
     - stages/detection/head.py
     - stages/detection/metrics.py
     - stages/kradar/__init__.py
+    - stages/kradar/elevation.py
     - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
@@ -368,6 +370,7 @@ stages:
     - stages/detection/rule.py
     - stages/detection/tokens.py
     - stages/kradar/__init__.py
+    - stages/kradar/elevation.py
     - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
@@ -429,6 +432,7 @@ stages:
     - stages/detection/tokens.py
     - stages/finetune.py
     - stages/kradar/__init__.py
+    - stages/kradar/elevation.py
     - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py
@@ -504,6 +508,7 @@ stages:
     - stages/detection/rule.py
     - stages/detection/tokens.py
     - stages/kradar/__init__.py
+    - stages/kradar/elevation.py
     - stages/kradar/zarr_io.py
     - stages/nn/__init__.py
     - stages/nn/align_head.py

@@ -32,7 +32,8 @@ from schemas.detect import DetectConfig
 from stages.common.frames import read_frames
 from stages.common.progress import track
 from stages.detection.head import (CLASSES, CONFIG_FILE, HEAD_FILE, SCALES, Memory,
-                                   build_head, check_objects, encode_target, load_encoder,
+                                   build_head, check_objects, elevation_set, encode_target,
+                                   load_encoder,
                                    one_thread, power_db_per_unit, power_stats, radar_axes,
                                    radar_frame_ids, radar_set, radar_stats, target_objects,
                                    trainable, trains_dense, visible_targets)
@@ -81,6 +82,7 @@ def plan(cfg: DetectConfig, inputs: Inputs, scratch: Path,
     return {"cfg": cfg.model_dump(mode="json"), "project_dir": str(project.path),
             "align_dir": str(align.path), "align_key": align.key,
             "stats": radar_stats(align.path), "ids": ids, "targets": targets,
+            "elevation_maps": bool(project.outputs.get("elevation_maps")),
             "scratch": str(scratch)}
 
 
@@ -135,13 +137,22 @@ def set_loss(criterion, head, memory: Memory, targets: list, batch_size: int) ->
     return total / max(1, len(memory))
 
 
+def job_elevation(job: dict) -> dict | None:
+    """split -> the train and val frames' elevation maps, where `project` wrote them."""
+    if not job.get("elevation_maps"):
+        return None
+    return {s: elevation_set(Path(job["project_dir"]), job["ids"][s]) for s in ("train", "val")}
+
+
 def truck_classifier(targets: dict, z: dict, stats, axes: tuple,
-                     db_per_unit: float) -> dict | None:
+                     db_per_unit: float, elevation: dict | None = None) -> dict | None:
     """The Sedan-vs-Bus-or-Truck classifier (`stages.detection.extent`) fitted on the train
     targets' sedans and trucks in their frames' row z-scores `z` (split -> (N, h, w)), with its
     val AUC, the train row statistics (`stats`) that `detect_predict` standardises by, the dB of
     one unit of the power map (`power_db_per_unit`) and the train sedans' and trucks' median
-    sizes (a relabelled detection's box); None when train has too few of either."""
+    sizes (a relabelled detection's box); None when train has too few of either. With
+    `elevation` (split -> the frames' elevation maps) it also reads how far up each return
+    reaches (decision 0253), and says so (`elevation`)."""
     from stages.detection import extent
 
     rows_db = extent.db_rows(stats, db_per_unit)
@@ -157,7 +168,9 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple,
                     az.append(float(box[j, 1]) * SCALES["azimuth_deg"])
                     labels.append(CLASSES[c] == "Bus or Truck")
                     dims.append((CLASSES[c], *(float(v) * SCALES["size_m"] for v in box[j, 4:6])))
-        sets[s] = (extent.features_at(z[s], axes, frames, rng, az, rows_db), labels)
+        sets[s] = (extent.features_at(z[s], axes, frames, rng, az, rows_db,
+                                      elevation=None if elevation is None else elevation[s]),
+                   labels)
         if s == "train":           # a relabelled box takes the train objects' size
             sizes = extent.class_sizes(*zip(*dims)) if dims else {}
     model = extent.fit(*sets["train"])
@@ -165,7 +178,8 @@ def truck_classifier(targets: dict, z: dict, stats, axes: tuple,
         return None
     val_auc = extent.auc(model, *sets["val"])
     return {**model, "val_auc": None if math.isnan(val_auc) else round(val_auc, 4),
-            "row_stats": stats.tolist(), "db_per_unit": db_per_unit, "sizes": sizes}
+            "row_stats": stats.tolist(), "db_per_unit": db_per_unit, "sizes": sizes,
+            "elevation": elevation is not None}
 
 
 # ----------------------------------------------------------------------------- training
@@ -242,7 +256,8 @@ def _train(job: dict, ctx, memories: Mapping[str, Memory] | None) -> None:
     meta = {"job": job_digest(job), "history": [], "best": None, "done": False, "steps": total,
             "resumed_from": [], "targets_below_min_z": hidden,
             "truck_classifier": truck_classifier(targets, z, stats, axes,
-                                                 power_db_per_unit(job["stats"]))
+                                                 power_db_per_unit(job["stats"]),
+                                                 job_elevation(job))
             if ctx.is_main else None}
     step, saved = resume(job, model, opt, meta, ("history", "best", "done"), "detect", total,
                          ctx.is_main)

@@ -42,7 +42,8 @@ def run_partition(cfg: ProjectConfig, inputs: Inputs, name: str, out: Path,
     from stages.kradar.fingerprint import root_relative
     from stages.kradar.geometry import geometry as get_geometry
     from stages.kradar.projection import channel_names
-    from stages.kradar.zarr_io import create_radar
+    from stages.kradar.elevation import MAPS
+    from stages.kradar.zarr_io import create_elevation, create_radar
 
     ingest = inputs["ingest"]
     frames = _frames_by_seq(ingest, [name]).get(int(name))
@@ -52,6 +53,7 @@ def run_partition(cfg: ProjectConfig, inputs: Inputs, name: str, out: Path,
     names = channel_names(cfg.channels, geo)
     radar = create_radar(out, [f["frame_id"] for f in frames], names, geo.range_m,
                          geo.azimuth_deg)
+    elevation = create_elevation(radar, list(MAPS)) if cfg.elevation_maps else None
     total = np.zeros(len(names))
     total_sq = np.zeros(len(names))
     count = 0
@@ -62,8 +64,10 @@ def run_partition(cfg: ProjectConfig, inputs: Inputs, name: str, out: Path,
     todo = [i for i, f in enumerate(frames) if "tesseract" not in f.get("faults", {})]
     for i in sorted(set(range(len(frames))) - set(todo)):
         radar[i] = np.nan  # stored, so the chunk exists: a missing chunk means damage (zarr_io)
-    tasks = [(frames[i]["files"]["tesseract"], geo.name, cfg.channels, cfg.inflater)
-             for i in todo]
+        if elevation is not None:
+            elevation[i] = np.nan
+    tasks = [(frames[i]["files"]["tesseract"], geo.name, cfg.channels, cfg.inflater,
+              cfg.elevation_maps) for i in todo]
     results = _map_frames(tasks, cfg.scheduler, cfg.workers)
     for t, result in track(results, f"project sequence {name}", total=len(tasks)):
         i = todo[t]
@@ -75,7 +79,11 @@ def run_partition(cfg: ProjectConfig, inputs: Inputs, name: str, out: Path,
             bad.append({"frame_id": frame["frame_id"], "reason": result,
                         "file": root_relative(frame["files"]["tesseract"])})
             radar[i] = np.nan  # a stored NaN chunk: a missing one means damage (zarr_io)
+            if elevation is not None:
+                elevation[i] = np.nan
             continue
+        if elevation is not None:
+            result, elevation[i] = result
         radar[i] = result
         values = result.reshape(len(names), -1).astype(np.float64)
         total += values.sum(axis=1)
@@ -113,16 +121,20 @@ def finalize(cfg: ProjectConfig, inputs: Inputs, parts: Mapping[str, tuple[Path,
     write_json(out / "stats.json", {"channel": names, "mean": mean.tolist(), "std": std.tolist(),
                                     "count": count, "sequences": sorted(int(n) for n in train)})
     bad = [b for _, s in parts.values() for b in s["bad_frames"]]
+    from stages.kradar.elevation import MAPS
+
     return {"channels": names, "shape": [len(names), geo.n_range, geo.n_azimuth],
             "geometry": geo.name, "n_frames": sum(s["n_frames"] for _, s in parts.values()),
-            "bad_frames": bad}
+            "bad_frames": bad, "elevation_maps": list(MAPS) if cfg.elevation_maps else []}
 
 
 # ---------------------------------------------------------------------------- per frame
 
 
-def project_file(path: str, geometry_name: str, channels: int, inflater: str):
-    """Worker task: one tesseract -> (C, R, A) float32, or the reason it cannot be read."""
+def project_file(path: str, geometry_name: str, channels: int, inflater: str,
+                 elevation_maps: bool = False):
+    """Worker task: one tesseract -> (C, R, A) float32 (with `elevation_maps`: and its
+    `stages.kradar.elevation` maps), or the reason it cannot be read."""
     from stages.kradar.errors import KradarError
     from stages.kradar.geometry import geometry as get_geometry
     from stages.kradar.matfile import read_arrdrea
@@ -130,13 +142,21 @@ def project_file(path: str, geometry_name: str, channels: int, inflater: str):
 
     geo = get_geometry(geometry_name)
     try:
-        max_el = read_arrdrea(path, reduce="max_elevation", inflater=inflater,
-                              expected_shape=geo.shape)
+        if elevation_maps:      # the whole (D, R, E, A) array: its maximum over E is the same
+            whole = read_arrdrea(path, inflater=inflater, expected_shape=geo.shape)
+            max_el = whole.max(axis=2)
+        else:
+            max_el = read_arrdrea(path, reduce="max_elevation", inflater=inflater,
+                                  expected_shape=geo.shape)
     except KradarError as e:
         return e.reason
     except OSError as e:
         return f"cannot read ({e.strerror or e})"
-    return project(max_el, geo, channels)
+    if not elevation_maps:
+        return project(max_el, geo, channels)
+    from stages.kradar.elevation import elevation_maps as maps
+
+    return project(max_el, geo, channels), maps(whole.sum(axis=0), geo.elevation_deg)
 
 
 def _map_frames(tasks: list[tuple], scheduler: str, workers: int) -> Iterator[tuple[int, object]]:

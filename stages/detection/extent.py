@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 from stages.detection.head import SCALES
+from stages.kradar.elevation import MAPS
 
 VEHICLES = ("Sedan", "Bus or Truck")
 RANGE_M, AZIMUTH_DEG = 11.0, 8.0     # half-extents of the counting window
@@ -101,11 +102,14 @@ def _lane_sum(v, kr: int, half):
     return cum.gather(3, idx(hi)) - cum.gather(3, idx(lo))
 
 
-def features_at(z, axes: tuple, frames, range_m, azimuth_deg, db_rows, chunk: int = 64):
+def features_at(z, axes: tuple, frames, range_m, azimuth_deg, db_rows, chunk: int = 64,
+                elevation=None):
     """(n, N_FEATURES) numpy: the features of frame `frames[i]` of the row z-scores `z` (N, h, w) at
     the bin nearest (`range_m[i]`, `azimuth_deg[i]`), for n objects (three equal-length
     sequences); `db_rows` as `feature_maps` takes it. The feature maps are built `chunk` frames at a time: at K-RADAR's full
-    geometry a frame's nine maps take 1 MB."""
+    geometry a frame's nine maps take 1 MB. `elevation` (`elevation[f]`: frame f's (M, h, w)
+    maps, `stages.kradar.elevation`; decision 0253) appends the M maps at the bin and their
+    products with the range: N_FEATURES + 2 M columns."""
     import numpy as np
 
     r_axis, a_axis = (np.asarray(a, np.float64) for a in axes)
@@ -117,7 +121,13 @@ def features_at(z, axes: tuple, frames, range_m, azimuth_deg, db_rows, chunk: in
         here = (frames >= lo) & (frames < lo + chunk)
         maps = feature_maps(z[lo:lo + chunk], axes, db_rows).numpy()
         out[here] = maps[frames[here] - lo, :, ri[here], ai[here]]
-    return out
+    if elevation is None:
+        return out
+    height = np.zeros((len(frames), len(MAPS)))
+    for f in np.unique(frames):
+        here = frames == f
+        height[here] = np.asarray(elevation[int(f)], np.float64)[:, ri[here], ai[here]].T
+    return np.c_[out, height, height * out[:, [N_BASE]]]
 
 
 def _auc(score, label) -> float:
@@ -191,17 +201,20 @@ def db_rows(row_stats, db_per_unit: float):
     return np.asarray(row_stats, np.float64)[1] * db_per_unit
 
 
-def vehicle_logits(model: dict, dets: list[list[dict]], z, axes: tuple, rows_db) -> list[list]:
+def vehicle_logits(model: dict, dets: list[list[dict]], z, axes: tuple, rows_db,
+                   elevation=None) -> list[list]:
     """Per frame, per detection: the logit of each detection the head calls Sedan or Bus or
     Truck at its (range, azimuth) in the frames' row z-scores `z` (N, h, w) (`rows_db`: as
-    `db_rows` gives it), None for the other classes."""
+    `db_rows` gives it; `elevation`: the frames' elevation maps, as `features_at` takes them),
+    None for the other classes."""
     where = [(f, i) for f, d in enumerate(dets) for i, b in enumerate(d)
              if b["class"] in VEHICLES]
     out: list[list] = [[None] * len(d) for d in dets]
     if where:
         x = features_at(z, axes, [f for f, _ in where],
                         [dets[f][i]["range_m"] for f, i in where],
-                        [dets[f][i]["azimuth_deg"] for f, i in where], rows_db)
+                        [dets[f][i]["azimuth_deg"] for f, i in where], rows_db,
+                        elevation=elevation)
         for (f, i), v in zip(where, logits(model, x).tolist()):
             out[f][i] = v
     return out

@@ -241,6 +241,13 @@ def radar_set(project_dir: Path, frame_ids: list[str], stats: dict):
     return RadarFrames(Path(project_dir), frame_ids, stats)
 
 
+def elevation_set(project_dir: Path, frame_ids: list[str]):
+    """The frames' elevation maps (`project.elevation_maps`; decision 0253), by frame index."""
+    from stages.training.data import ElevationMaps
+
+    return ElevationMaps(Path(project_dir), frame_ids)
+
+
 def cached_memory(encoder, radar, features: str, batch_size: int, label: str,
                   local: str = "none") -> list:
     """Frozen-encoder features of every frame of `radar`, one tensor per level."""

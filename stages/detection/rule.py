@@ -124,20 +124,37 @@ def head_on_splits(inputs, cfg, ids: dict[str, list[str]]) -> tuple[dict, dict, 
             memory = Memory(radar_set(inputs["project"].path, frame_ids, stats), encoder,
                             head_cfg.features, cfg.batch_size, True, split, head_cfg.local)
             raw[split] = predict(head, memory, cfg.batch_size)
-            logits[split] = (frame_truck_logits(trucks, raw[split], memory, head)
+            logits[split] = (frame_truck_logits(trucks, raw[split], memory, head,
+                                                classifier_elevation(trucks, inputs, frame_ids))
                              if trucks is not None else [])
     return raw, logits, trucks
 
 
-def frame_truck_logits(model: dict, dets: list[list[dict]], memory, head) -> list:
+def classifier_elevation(model: dict, inputs, frame_ids: list[str]):
+    """The frames' elevation maps when the truck classifier `model` reads them (decision 0253),
+    else None; a classifier fitted on them refuses a `project` artifact without them."""
+    from stages.detection.head import elevation_set
+
+    if not model.get("elevation"):
+        return None
+    if not inputs["project"].outputs.get("elevation_maps"):
+        raise ValueError("detect's truck classifier reads elevation maps, which this project "
+                         "artifact does not hold: set project.elevation_maps: true, as when "
+                         "detect ran")
+    return elevation_set(inputs["project"].path, frame_ids)
+
+
+def frame_truck_logits(model: dict, dets: list[list[dict]], memory, head,
+                       elevation=None) -> list:
     """Per frame, per detection: the truck classifier's logit (None for a class other than
     Sedan or Bus or Truck), read from the frames' power as row z-scores against the train rows
-    the classifier was fitted on."""
+    the classifier was fitted on (and from their elevation maps, `classifier_elevation`)."""
     return truck_logits(model, dets, memory.radar_power(head.frame_power),
-                        radar_axes(memory.radar))
+                        radar_axes(memory.radar), elevation)
 
 
-def truck_logits(model: dict, dets: list[list[dict]], power, axes: tuple) -> list:
+def truck_logits(model: dict, dets: list[list[dict]], power, axes: tuple,
+                 elevation=None) -> list:
     """`frame_truck_logits` from the frames' power map (N, h, w) itself."""
     import torch
 
@@ -148,7 +165,7 @@ def truck_logits(model: dict, dets: list[list[dict]], power, axes: tuple) -> lis
         raise ValueError("detect's truck_classifier (config.json) has no db_per_unit: it was "
                          "fitted by an older `detect`; rerun `pipeline run --until detect`")
     rows_db = extent.db_rows(model["row_stats"], model["db_per_unit"])
-    return extent.vehicle_logits(model, dets, z, axes, rows_db)
+    return extent.vehicle_logits(model, dets, z, axes, rows_db, elevation)
 
 
 def choose(cfg, val_frames: list[dict], raw: list[list[dict]], truck_logits: list,

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import torch
 from torch import Tensor, nn
+from torch.utils.data import Dataset
 
 from stages.detection.head import (CONFIG_FILE, HEAD_FILE, SCALES, build_head, load_encoder,
                                    memory_levels, power_stats, radar_axes, radar_set, radar_stats,
@@ -168,12 +169,15 @@ class DetectionTokens(nn.Module):
         return token_dim(self.head.n_classes, self.digits) + self.rest
 
     def forward(self, x: Tensor) -> Tensor:
+        # `RadarWithElevation` frames carry the elevation maps after the radar channels
+        x, elevation = x[:, :self.encoder.in_channels], x[:, self.encoder.in_channels:]
         logits, boxes = self.head(memory_levels(self.encoder, x, self.features,
                                                 self.local))["layers"][-1]
-        written = None if self.rule is None else self.written(x, logits, boxes)
+        written = (None if self.rule is None
+                   else self.written(x, logits, boxes, elevation if elevation.shape[1] else None))
         return statements(logits, boxes, self.n_tokens, written, self.rest, self.digits)
 
-    def written(self, x: Tensor, logits: Tensor, boxes: Tensor) -> Tensor:
+    def written(self, x: Tensor, logits: Tensor, boxes: Tensor, elevation=None) -> Tensor:
         """(B, Q) the class id each query is written as under the rule, -1 for none."""
         from stages.detection.head import CLASSES, query_detections
         from stages.detection.rule import truck_logits
@@ -181,7 +185,11 @@ class DetectionTokens(nn.Module):
         dets = [[{**d, "query": q} for q, d in enumerate(frame)]
                 for frame in query_detections(logits.float(), boxes.float())]
         relabel = self.trucks is not None and self.rule.truck_logit is not None
-        logit = (truck_logits(self.trucks, dets, self.head.frame_power(x)[:, 0], self.axes)
+        if relabel and self.trucks.get("elevation") and elevation is None:
+            raise ValueError("detect's truck classifier reads elevation maps: the frames must "
+                             "carry them (RadarWithElevation)")
+        logit = (truck_logits(self.trucks, dets, self.head.frame_power(x)[:, 0], self.axes,
+                              None if elevation is None else elevation.numpy())
                  if relabel else [])
         out = torch.full(logits.shape[:2], -1, dtype=torch.long)
         max_range, max_azimuth = self.fov
@@ -219,8 +227,33 @@ def detection_tokens(detect, align, project_dir: Path, frame_ids: list[str],
     radar = radar_set(Path(project_dir), frame_ids, radar_stats(align.path))
     encoder, head, cfg = load_head(detect, align, radar)
     trucks = json.loads(detect.file(CONFIG_FILE).read_text()).get("truck_classifier")
-    return DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens, rule, trucks,
-                           radar_axes(radar), fov, rest, digits), radar
+    tokens = DetectionTokens(encoder, head, cfg.features, cfg.local, n_tokens, rule, trucks,
+                             radar_axes(radar), fov, rest, digits)
+    if rule is not None and (trucks or {}).get("elevation"):
+        radar = RadarWithElevation(radar, Path(project_dir), frame_ids)
+    return tokens, radar
+
+
+class RadarWithElevation(Dataset):
+    """The radar frames (C, R, A) with their elevation maps (M, R, A) after them, (C + M, R, A):
+    what `DetectionTokens` reads when the truck classifier reads elevation (decision 0253)."""
+
+    def __init__(self, radar, project_dir: Path, frame_ids: list[str]) -> None:
+        from stages.detection.head import elevation_set
+
+        self.radar, self.elevation = radar, elevation_set(project_dir, frame_ids)
+        try:
+            self.elevation.frame_shape
+        except KeyError as e:
+            raise ValueError(f"detect's truck classifier reads elevation maps, which the "
+                             f"project artifact does not hold ({e}): set "
+                             f"project.elevation_maps: true, as when detect ran") from None
+
+    def __len__(self) -> int:
+        return len(self.radar)
+
+    def __getitem__(self, index: int) -> Tensor:
+        return torch.cat([self.radar[index], self.elevation[index]])
 
 
 def encode_detections(inputs, frame_ids: list[str], n_tokens: int, cache: Path, rule=None,

@@ -91,6 +91,24 @@ def create_radar(part_dir: Path, frame_ids: list[str], channels: list[str], rang
     return radar
 
 
+def create_elevation(radar, names: list[str]):
+    """Add an empty `elevation` array beside `radar` (the array `create_radar` returned): one
+    (len(names), R, A) map stack per frame (`stages.kradar.elevation`); returns it."""
+    import zarr
+    from zarr.codecs import ZstdCodec
+
+    group = zarr.open_group(radar.store, mode="a")
+    n, _, h, w = radar.shape
+    shape = (n, len(names), h, w)
+    elevation = group.create_array("elevation", shape=shape, chunks=(1, *shape[1:]),
+                                   dtype="float32", dimension_names=("frame", "map", "range",
+                                                                     "azimuth"),
+                                   compressors=ZstdCodec(level=ZSTD_LEVEL), fill_value=np.nan,
+                                   config={"write_empty_chunks": True})
+    elevation.attrs["maps"] = list(names)
+    return elevation
+
+
 def open_radar(part_dir: Path):
     """The lazy `radar` array of one partition and its frame ids, in frame order."""
     group = open_group(Path(part_dir) / STORE_NAME)

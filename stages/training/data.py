@@ -181,6 +181,14 @@ class RadarFrames(ZarrFrames):
         return torch.from_numpy((self.read(index) - self.mean) * self.inv_std)
 
 
+class ElevationMaps(ZarrFrames):
+    """How far up each bin's return reaches (M, R, A) float32, from the `elevation` array that
+    `project.elevation_maps` writes beside `radar` (`stages.kradar.elevation`, decision 0253)."""
+
+    def __init__(self, project_dir: Path, frame_ids: list[str], cache_chunks: int = 8) -> None:
+        super().__init__(project_dir, "radar.zarr", "elevation", frame_ids, cache_chunks)
+
+
 class TeacherTokens(ZarrFrames):
     """Pooled SigLIP tokens (T, D) float32 from `teacher_dir/parts/<seq>/teacher.zarr`."""
 

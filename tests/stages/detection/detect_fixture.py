@@ -20,7 +20,10 @@ SEQS = {"1": ("train", "normal"), "2": ("train", "rain"), "3": ("val", "normal")
 
 def build_detect_fixture(root: Path, frames_per_seq: int = 12, shape=(5, 32, 16),
                          range_bin_m: float = 2.0, chunk: int = 4,
-                         seed: int = 0) -> dict[str, Artifact]:
+                         seed: int = 0, elevation: bool = False) -> dict[str, Artifact]:
+    """Hand-made ingest / project / align artifacts. `elevation`: `project` also holds the
+    elevation maps (`stages.kradar.elevation`), in which a truck's return reaches 18 degrees
+    and a sedan's 6 (decision 0253)."""
     import torch
     import zarr
 
@@ -36,6 +39,8 @@ def build_detect_fixture(root: Path, frames_per_seq: int = 12, shape=(5, 32, 16)
     records, parts, train = [], {}, []
     for seq, (split, weather) in SEQS.items():
         radar = np.empty((frames_per_seq, *shape), np.float32)
+        heights = np.full((frames_per_seq, 3, n_r, n_a), -18.0, np.float32)   # top, n10, peak
+        heights[:, 1] = 1.0
         ids = []
         for i in range(frames_per_seq):
             fid = f"{seq}/{i:05d}"
@@ -47,6 +52,10 @@ def build_detect_fixture(root: Path, frames_per_seq: int = 12, shape=(5, 32, 16)
                 rng_m, az = ri * range_bin_m, float(az_bins[ai])
                 px, py = rng_m * math.cos(math.radians(az)), rng_m * math.sin(math.radians(az))
                 x[0] += (6.0 if truck else 3.0) * np.exp(-((rr - ri) ** 2 + (aa - ai) ** 2) / 2)
+                near = slice(max(0, ri - 1), ri + 2), slice(max(0, ai - 1), ai + 2)
+                heights[i, 0][near] = 18.0 if truck else 6.0
+                heights[i, 1][near] = 5.0 if truck else 2.0
+                heights[i, 2][near] = 0.0
                 objs.append({"class": "Bus or Truck" if truck else "Sedan", "x": px, "y": py,
                              "z": 0.0, "l": 10.0 if truck else 4.5, "w": 2.5 if truck else 1.8,
                              "h": 1.6, "heading_deg": float(rng.choice([0.0, 180.0])),
@@ -64,6 +73,10 @@ def build_detect_fixture(root: Path, frames_per_seq: int = 12, shape=(5, 32, 16)
                              dtype="float32",
                              dimension_names=["frame", "channel", "range", "azimuth"])
         arr[:] = radar
+        if elevation:
+            g.create_array("elevation", shape=heights.shape, chunks=(chunk, *heights.shape[1:]),
+                           dtype="float32",
+                           dimension_names=["frame", "map", "range", "azimuth"])[:] = heights
         g.create_array("frame_id", shape=(len(ids),), dtype=str,
                        dimension_names=["frame"])[:] = np.array(ids)
         # the bin coordinates `project` writes (the head's reference points use them)
@@ -93,6 +106,9 @@ def build_detect_fixture(root: Path, frames_per_seq: int = 12, shape=(5, 32, 16)
     return {
         "ingest": Artifact("ingest", "i" * 64, root / "ingest", {"outputs": {}}),
         "project": Artifact("project", "p" * 64, root / "project",
-                            {"outputs": {"channels": stats["channel"]}, "partitions": parts}),
+                            {"outputs": {"channels": stats["channel"],
+                                         "elevation_maps": (["top", "n_within", "peak"]
+                                                            if elevation else [])},
+                             "partitions": parts}),
         "align": Artifact("align", "a" * 64, root / "align", {"outputs": {"metrics": metrics}}),
     }

@@ -8,11 +8,14 @@ import pytest
 import torch
 
 from artifacts.view import Artifact
+from detect_fixture import build_detect_fixture
 from schemas.captions import CaptionsConfig
 from schemas.detect import DetectConfig
+from stages.detection import extent
 from stages.detection.head import CLASSES, Memory, predict, radar_set, radar_stats
 from stages.detection.tokens import (AZIMUTH_NODES, DIGIT_DIM, RANGE_NODES, detection_tokens,
                                     digit_codes, gt_statements, statements, tent, token_dim)
+from stages.kradar.elevation import MAPS
 
 SMALL = dict(d_model=32, ffn=64, layers=2, n_queries=6, batch_size=8, eval_every=1, lr=2e-3,
              nproc=1)
@@ -272,17 +275,23 @@ def test_written_statements_are_the_written_queries_first_and_nothing_else():
     assert torch.allclose(both[0, 2:, K + 1], torch.tensor([0.1, 0.3]) * obj[[0, 2]])
 
 
-def test_written_tokens_state_what_detect_predict_writes(detect_small, tmp_path):
+@pytest.mark.parametrize("elevation", [False, True])
+def test_written_tokens_state_what_detect_predict_writes(tmp_path, elevation):
     """The tokens of `head_tokens: written` hold, nearest first, exactly the objects of the
     head's caption (`detect_predict`'s predictions.jsonl), from the rule chosen on val by the
-    same code; decode's rule file gives the same tokens."""
+    same code; decode's rule file gives the same tokens. With elevation maps in `project`, the
+    truck classifier reads them in `detect`, `detect_predict` and the token pass alike."""
     from schemas.detect_predict import DetectPredictConfig
     from stages import detect_predict
     from stages.detection.rule import RULE_FILE, choose_on_val, load_rule, save_rule
     from stages.captioning import parse
     from stages.captioning.vocab import class_word
 
+    detect_small = build_detect_fixture(tmp_path / "store", elevation=elevation)
     arts = {**detect_small, "detect": _trained_head(detect_small, tmp_path)}
+    trucks = json.loads((arts["detect"].path / "config.json").read_text())["truck_classifier"]
+    assert trucks["elevation"] is elevation
+    assert len(trucks["weights"]) == extent.N_FEATURES + (2 * len(MAPS) if elevation else 0)
     cfg, caps = DetectPredictConfig(min_box_score=0.0), CaptionsConfig()
     pout = tmp_path / "pred"
     pout.mkdir()
@@ -299,6 +308,7 @@ def test_written_tokens_state_what_detect_predict_writes(detect_small, tmp_path)
     ids = list(texts)
     module, frames = detection_tokens(arts["detect"], arts["align"], arts["project"].path,
                                       ids, 6, rule, (caps.max_range_m, caps.max_abs_azimuth_deg))
+    assert frames[0].shape[0] == 5 + (len(MAPS) if elevation else 0)
     with torch.no_grad():
         tok = module(torch.stack([frames[i] for i in range(len(ids))]))
     n_objects = 0

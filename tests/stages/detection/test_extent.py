@@ -167,3 +167,31 @@ def test_detect_predict_reads_power_in_db_and_refuses_a_classifier_without_its_s
     old = {k: v for k, v in model.items() if k != "db_per_unit"}
     with pytest.raises(ValueError, match="no db_per_unit.*pipeline run --until detect"):
         rule.truck_logits(old, dets, power, DEMO_AXES)
+
+
+def test_elevation_maps_add_their_values_at_the_bin_and_their_products_with_range():
+    from stages.kradar.elevation import MAPS
+
+    axes = (np.arange(10) * 2.0, np.linspace(20, -20, 5))
+    z = np.zeros((2, 10, 5), np.float32)
+    maps = np.zeros((2, len(MAPS), 10, 5), np.float32)
+    maps[1, :, 4, 2] = [18.0, 4.0, 6.0]
+    plain = extent.features_at(z, axes, [1, 0], [8.2, 8.0], [0.5, 0.0], np.ones(10))
+    both = extent.features_at(z, axes, [1, 0], [8.2, 8.0], [0.5, 0.0], np.ones(10),
+                              elevation=maps)
+    assert both.shape == (2, extent.N_FEATURES + 2 * len(MAPS))
+    assert np.array_equal(both[:, :extent.N_FEATURES], plain)
+    assert list(both[0, extent.N_FEATURES:extent.N_FEATURES + 3]) == [18.0, 4.0, 6.0]
+    assert list(both[1, extent.N_FEATURES:]) == [0.0] * 6
+    assert np.allclose(both[0, -3:], np.array([18.0, 4.0, 6.0]) * 8.0 / 80)
+
+
+def test_a_classifier_of_elevation_refuses_a_project_without_it():
+    from types import SimpleNamespace
+
+    from stages.detection.rule import classifier_elevation
+
+    project = SimpleNamespace(outputs={"elevation_maps": []}, path=None)
+    assert classifier_elevation({"elevation": False}, {"project": project}, ["1/00000"]) is None
+    with pytest.raises(ValueError, match="set project.elevation_maps: true"):
+        classifier_elevation({"elevation": True}, {"project": project}, ["1/00000"])

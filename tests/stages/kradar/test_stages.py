@@ -306,3 +306,49 @@ def test_a_missing_zarr_chunk_raises_instead_of_reading_as_nan(tmp_path):
         array[2]
     with pytest.raises(MissingChunkError):
         array[:]
+
+
+def test_elevation_maps_sit_beside_unchanged_channels(pipeline_run, tmp_path):
+    """`project.elevation_maps` (decision 0253) writes the tesseract's elevation maps in an
+    `elevation` array beside `radar`, whose channels stay the bytes they are without it; an
+    unreadable frame is NaN in both; the streaming reader, which keeps only the maximum, is
+    refused."""
+    import zarr
+    from pydantic import ValidationError
+
+    from stages.kradar.elevation import MAPS, elevation_maps
+    from stages.kradar.geometry import geometry
+    from stages.kradar.matfile import read_arrdrea
+    from stages.kradar.zarr_io import open_radar
+
+    _, sim, _ = pipeline_run
+    root = tmp_path / "tree"
+    shutil.copytree(sim.path / "parts", root)
+    mats = sorted(root.glob("38/radar_tesseract/*.mat"))
+    data = bytearray(mats[1].read_bytes())
+    data[len(data) // 2: len(data) // 2 + 32] = bytes(32)
+    mats[1].write_bytes(bytes(data))
+    ing = _ingest(tmp_path, {}, source="kradar", roots=[str(root)], geometry="test")
+    plain, with_maps = _dir(tmp_path, "plain"), _dir(tmp_path, "maps")
+    project.run_partition(ProjectConfig(on_bad_frame="nan"), {"ingest": ing}, "38", plain,
+                          tmp_path)
+    project.run_partition(ProjectConfig(on_bad_frame="nan", elevation_maps=True),
+                          {"ingest": ing}, "38", with_maps, tmp_path)
+    a, ids = open_radar(plain)
+    b, _ = open_radar(with_maps)
+    assert np.array_equal(a[:], b[:], equal_nan=True)
+    group = zarr.open_group(with_maps / "radar.zarr", mode="r")
+    assert "elevation" not in zarr.open_group(plain / "radar.zarr", mode="r")
+    maps = group["elevation"]
+    assert maps.shape == (len(ids), len(MAPS), *a.shape[2:]) and maps.attrs["maps"] == list(MAPS)
+    assert np.isnan(maps[1]).all()
+    geo = geometry("test")
+    expected = elevation_maps(read_arrdrea(mats[0]).sum(axis=0), geo.elevation_deg)
+    assert np.array_equal(maps[0], expected)
+    outputs = project.finalize(ProjectConfig(elevation_maps=True), {"ingest": ing},
+                               {"38": (with_maps, {"split": "train", "count": 1, "sum": [0] * 5,
+                                                   "sumsq": [0] * 5, "n_frames": len(ids),
+                                                   "bad_frames": []})}, _dir(tmp_path, "fin"))
+    assert outputs["elevation_maps"] == list(MAPS)
+    with pytest.raises(ValidationError, match="elevation_maps needs project.inflater"):
+        ProjectConfig(elevation_maps=True, inflater="isal")

@@ -43,7 +43,7 @@ project:
   workers: 2
   inflater: libdeflate    # libdeflate | isal
   on_bad_frame: fail      # fail | nan
-  elevation_maps: false   # true: also how far up each bin's return reaches, for the truck classifier (0253; libdeflate)
+  elevation_maps: true    # also how far up each bin's return reaches, for the truck classifier (0253; libdeflate)
 
 captions:
   format: json            # prose | json

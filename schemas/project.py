@@ -16,13 +16,14 @@ class ProjectConfig(Section):
     on_bad_frame: Literal["fail", "nan"] = "fail"  # nan: write NaNs, list it in bad_frames
     # also write how far up each bin's return reaches (stages/kradar/elevation.py), which the
     # elevation maximum drops; the truck classifier reads it (decision 0253); libdeflate only
-    elevation_maps: bool = False
+    elevation_maps: bool = True
 
     @model_validator(mode="after")
     def _elevation_needs_the_whole_tesseract(self):
         if self.elevation_maps and self.inflater != "libdeflate":
             raise ValueError("project.elevation_maps needs project.inflater: libdeflate (the "
-                             "streaming isal reader keeps only the elevation maximum)")
+                             "streaming isal reader keeps only the elevation maximum); set "
+                             "project.elevation_maps: false to read with isal")
         return self
 
 

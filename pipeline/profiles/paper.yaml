@@ -25,7 +25,7 @@ project:
   workers: 8              # inflate-bound: one worker per core; ~0.8 GB RSS each (isal: 0.1 GB)
   inflater: libdeflate
   on_bad_frame: nan       # a corrupt tesseract becomes an all-NaN frame listed in the manifest
-  elevation_maps: false   # true: also how far up each bin's return reaches, for the truck classifier (0253; libdeflate)
+  elevation_maps: false   # the demo's default (0253) is not yet checked on real K-RADAR frames
 
 captions:
   format: json

@@ -330,8 +330,8 @@ def test_elevation_maps_sit_beside_unchanged_channels(pipeline_run, tmp_path):
     mats[1].write_bytes(bytes(data))
     ing = _ingest(tmp_path, {}, source="kradar", roots=[str(root)], geometry="test")
     plain, with_maps = _dir(tmp_path, "plain"), _dir(tmp_path, "maps")
-    project.run_partition(ProjectConfig(on_bad_frame="nan"), {"ingest": ing}, "38", plain,
-                          tmp_path)
+    project.run_partition(ProjectConfig(on_bad_frame="nan", elevation_maps=False),
+                          {"ingest": ing}, "38", plain, tmp_path)
     project.run_partition(ProjectConfig(on_bad_frame="nan", elevation_maps=True),
                           {"ingest": ing}, "38", with_maps, tmp_path)
     a, ids = open_radar(plain)

@@ -242,9 +242,18 @@ def radar_set(project_dir: Path, frame_ids: list[str], stats: dict):
 
 
 def elevation_set(project_dir: Path, frame_ids: list[str]):
-    """The frames' elevation maps (`project.elevation_maps`; decision 0253), by frame index."""
-    from stages.training.data import ElevationMaps
+    """The frames' elevation maps (`project.elevation_maps`; decision 0253), by frame index; a
+    project whose partitions do not hold them is refused with the fix (the truck classifier that
+    asks for them was fitted on them)."""
+    from stages.kradar.zarr_io import STORE_NAME, open_group
+    from stages.training.data import ElevationMaps, seq_of
 
+    for seq in sorted({seq_of(f) for f in frame_ids}):
+        part = Path(project_dir) / "parts" / seq / STORE_NAME
+        if part.is_dir() and "elevation" not in open_group(part):
+            raise ValueError(f"detect's truck classifier reads elevation maps, which {part} "
+                             f"does not hold: set project.elevation_maps: true, as when detect "
+                             f"ran")
     return ElevationMaps(Path(project_dir), frame_ids)
 
 

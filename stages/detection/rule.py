@@ -132,15 +132,11 @@ def head_on_splits(inputs, cfg, ids: dict[str, list[str]]) -> tuple[dict, dict, 
 
 def classifier_elevation(model: dict, inputs, frame_ids: list[str]):
     """The frames' elevation maps when the truck classifier `model` reads them (decision 0253),
-    else None; a classifier fitted on them refuses a `project` artifact without them."""
+    else None (`elevation_set` refuses a `project` artifact without them)."""
     from stages.detection.head import elevation_set
 
     if not model.get("elevation"):
         return None
-    if not inputs["project"].outputs.get("elevation_maps"):
-        raise ValueError("detect's truck classifier reads elevation maps, which this project "
-                         "artifact does not hold: set project.elevation_maps: true, as when "
-                         "detect ran")
     return elevation_set(inputs["project"].path, frame_ids)
 
 

@@ -242,12 +242,6 @@ class RadarWithElevation(Dataset):
         from stages.detection.head import elevation_set
 
         self.radar, self.elevation = radar, elevation_set(project_dir, frame_ids)
-        try:
-            self.elevation.frame_shape
-        except KeyError as e:
-            raise ValueError(f"detect's truck classifier reads elevation maps, which the "
-                             f"project artifact does not hold ({e}): set "
-                             f"project.elevation_maps: true, as when detect ran") from None
 
     def __len__(self) -> int:
         return len(self.radar)

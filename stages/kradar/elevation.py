@@ -7,8 +7,9 @@ each bin the elevation profile is, per elevation bin, the strongest Doppler-summ
 - `top`: the highest elevation angle within `WITHIN_DB` of the profile's peak (degrees, up positive);
 - `n_within`: how many elevation bins lie within `WITHIN_DB` of the peak;
 - `peak`: the elevation angle of the peak.
-`bench/truck_elevation.py` measures what they add to the truck classifier on train folds. No
-stage reads them yet: `project` would write them beside its channels (0253's design).
+`project.elevation_maps` writes them beside the radar channels and the truck classifier reads
+them (`stages.detection.extent.features_at`); `bench/truck_elevation.py` measures what they add
+on train folds.
 """
 from __future__ import annotations
 

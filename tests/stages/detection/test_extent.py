@@ -186,12 +186,16 @@ def test_elevation_maps_add_their_values_at_the_bin_and_their_products_with_rang
     assert np.allclose(both[0, -3:], np.array([18.0, 4.0, 6.0]) * 8.0 / 80)
 
 
-def test_a_classifier_of_elevation_refuses_a_project_without_it():
-    from types import SimpleNamespace
+def test_a_classifier_of_elevation_refuses_a_project_without_it(tmp_path):
+    """In `detect_predict` (`classifier_elevation`) and in Stage 2's token pass alike."""
+    from detect_fixture import build_detect_fixture
 
     from stages.detection.rule import classifier_elevation
+    from stages.detection.tokens import RadarWithElevation
 
-    project = SimpleNamespace(outputs={"elevation_maps": []}, path=None)
+    project = build_detect_fixture(tmp_path, elevation=False)["project"]
     assert classifier_elevation({"elevation": False}, {"project": project}, ["1/00000"]) is None
     with pytest.raises(ValueError, match="set project.elevation_maps: true"):
         classifier_elevation({"elevation": True}, {"project": project}, ["1/00000"])
+    with pytest.raises(ValueError, match="set project.elevation_maps: true"):
+        RadarWithElevation(None, project.path, ["3/00000"])
